@@ -41,7 +41,14 @@ HEAVY = {
     "cv2": {"camera/pinhole.py", "io/writers.py"},
     "trimesh": {"geometry/volume.py"},
     "tomli_w": {"io/rig_files.py"},
+    "numba": {"core/threads.py", "core/sparse_kernels.py", "projection/kernels.py"},
+    "llvmlite": set(),
+    "rich": {"cli/progress.py"},
 }
+
+#: Compiled-kernel modules: they import numba at import time (its decorators
+#: need it), so every other module imports them inside the function that uses them.
+KERNELS = {"core/sparse_kernels.py", "projection/kernels.py"}
 
 
 def allowed(src: str, dst: str) -> bool:
@@ -138,8 +145,21 @@ def test_heavy_dependencies_live_in_one_module_each():
                 if root in HEAVY:
                     if rel not in HEAVY[root]:
                         problems.append(f"{rel}:{node.lineno}: imports {name}")
-                    elif id(node) in top_level:
+                    elif id(node) in top_level and rel not in KERNELS:
                         problems.append(f"{rel}:{node.lineno}: imports {name} at import time")
+    assert not problems, "\n".join(problems)
+
+
+def test_kernel_modules_are_imported_only_when_used():
+    kernel_modules = {"tomorecon." + k[:-3].replace("/", ".") for k in KERNELS}
+    problems = []
+    for _, rel, path in _modules():
+        tree = ast.parse(path.read_text())
+        for node in tree.body:
+            names = ([a.name for a in node.names] if isinstance(node, ast.Import) else
+                     [node.module or ""] if isinstance(node, ast.ImportFrom) else [])
+            problems += [f"{rel}:{node.lineno}: imports {n} at import time"
+                         for n in names if n in kernel_modules]
     assert not problems, "\n".join(problems)
 
 
