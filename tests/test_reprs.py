@@ -38,6 +38,7 @@ CLASSES = [
     # geometry, camera, projection, io
     ("VoxelGrid", True), ("LatticeGeometry", False), ("PinholeCamera", True),
     ("CameraRig", True), ("ImagingSystem", False), ("ReducedSystem", True),
+    ("ActiveSet", True), ("StoredReducedProjector", False), ("FootprintProjector", False),
     ("PhaseStore", False),
 ]
 NAMES = [name for name, _ in CLASSES]
@@ -82,7 +83,9 @@ def objects(tmp_path_factory) -> dict[str, tuple[object, list[str]]]:
 
     case = load_case(TINY)
     exp = run_case(case)
-    rec = reconstruct_case(case, experiment=exp)
+    rec = reconstruct_case(case, experiment=exp, projector="full")
+    red_rec = reconstruct_case(case, experiment=exp, thresholds=False)
+    free_rec = reconstruct_case(case, experiment=exp, thresholds=False, projector="onthefly")
     piv_case = run_piv_case(case, experiment=exp)
     rng = np.random.default_rng(0)
     a = rng.random((16, 16, 16))
@@ -182,6 +185,9 @@ def objects(tmp_path_factory) -> dict[str, tuple[object, list[str]]]:
         "ImagingSystem": (rec.system, ["4 cameras", f"{rec.system.n_rays:,}",
                                        f"{rec.system.n_cells:,}"]),
         "ReducedSystem": (red, [str(red.m_red), str(red.n_red)]),
+        "ActiveSet": (red_rec.active, [f"{red_rec.active.n_red:,}", "40x40x10"]),
+        "StoredReducedProjector": (red_rec.system, [f"{red_rec.system.n_cells:,} voxels"]),
+        "FootprintProjector": (free_rec.system, [f"{free_rec.system.n_rays:,} rays"]),
         "PhaseStore": (store, ["sweep.db"]),
     }
     yield out

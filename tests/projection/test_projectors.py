@@ -20,7 +20,9 @@ from tomorecon.projection import (
     MatrixProjector,
     OperatorProjector,
     as_projector,
+    find_active_set,
     reduce_system,
+    reduced_projector,
     weight_matrix,
 )
 from tomorecon.solvers import solve
@@ -37,6 +39,15 @@ def _imaging_system():
                     image_size=(40, 30), target=(0.0, 0.0, 0.0))
     grid = VoxelGrid.from_bounds((-1.0, -1.0, -0.5), (1.0, 1.0, 0.5), 0.25)
     return weight_matrix(rig, grid)
+
+
+def _reduced(kind: str):
+    """A reduced camera system straight from images of six lit voxels (stored or on the fly)."""
+    W = _imaging_system()
+    x = np.zeros(W.n_cells)
+    x[np.random.default_rng(7).choice(W.n_cells, 6, replace=False)] = 1.0
+    act = find_active_set(W.rig, W.grid, W.images(W.forward(x)), 1e-12)
+    return reduced_projector(act, kind)[0]
 
 
 def _matrix_free(P) -> OperatorProjector:
@@ -64,6 +75,9 @@ def _projectors():
     out["matrix-free"] = _matrix_free(geoms["cube4-perturbed"])
     out["matrix-free-restricted"] = _matrix_free(geoms["imaging-system"]).restrict(
         np.arange(0, 500, 2), np.arange(10, 200))
+    out["reduced-stored"] = _reduced("stored")
+    out["reduced-onthefly"] = _reduced("onthefly")
+    out["reduced-onthefly-camera-block"] = out["reduced-onthefly"].camera_block(3)
     out["from-linear-operator"] = OperatorProjector.from_operator(
         aslinearoperator(geoms["square6"].A))
     return out

@@ -14,7 +14,7 @@ from tomorecon.core.errors import TomoreconError
 
 
 def detect_peaks(volume: np.ndarray, *, origin, voxel_size: float,
-                 threshold: float) -> tuple[np.ndarray, np.ndarray]:
+                 threshold: float, return_index: bool = False):
     """Local maxima above ``threshold`` with sub-voxel centroids.
 
     A voxel is a peak when it is the maximum of its 3 x 3 x 3 neighbourhood and
@@ -39,6 +39,8 @@ def detect_peaks(volume: np.ndarray, *, origin, voxel_size: float,
     positions : ndarray, shape (p, 3)
         mm, voxel centres at ``origin + (i + 1/2) voxel_size``.
     heights : ndarray, shape (p,)
+    index : ndarray of int, shape (p, 3)
+        The peak voxels' grid indices, only with ``return_index``.
 
     Raises
     ------
@@ -57,7 +59,8 @@ def detect_peaks(volume: np.ndarray, *, origin, voxel_size: float,
     voxel_size = check_float("voxel_size", voxel_size, minimum=0.0, strict=True)
     threshold = check_float("threshold", threshold)
     if vol.size == 0:
-        return np.zeros((0, 3)), np.zeros(0)
+        empty = (np.zeros((0, 3)), np.zeros(0))
+        return (*empty, np.zeros((0, 3), np.int64)) if return_index else empty
     peak = (vol == maximum_filter(vol, size=3, mode="constant", cval=-np.inf)) & (vol > threshold)
     # a plateau of equal maxima (a particle centred between voxels, a flat
     # region) is one peak: keep the first voxel of every connected plateau
@@ -83,6 +86,8 @@ def detect_peaks(volume: np.ndarray, *, origin, voxel_size: float,
         delta = np.where((a > 0) & (c > 0) & np.isfinite(gauss), gauss, parab)
         delta = np.clip(np.nan_to_num(delta), -0.5, 0.5)
         pos[:, axis] += delta
+    if return_index:
+        return origin + (pos + 0.5) * voxel_size, heights, idx
     return origin + (pos + 0.5) * voxel_size, heights
 
 

@@ -1,4 +1,18 @@
-"""Reconstruction of camera data: a synthetic case's images back to its volume."""
+"""Reconstruction of camera data: a synthetic case's images back to its volume.
+
+Two paths lead from the images to the volume:
+
+* the **reduced path** (``projector="stored" | "onthefly" | "auto"``, the
+  default): the active voxels and rays straight from the images
+  (:func:`tomorecon.projection.find_active_set`), then weights only for them,
+  stored or computed on the fly (:func:`tomorecon.projection.reduced_projector`).
+  Memory follows the active set, not the grid: this is the lab-scale path.
+* the **full path** (``projector="full"``, or a ``system`` given): the whole
+  weight matrix (:func:`tomorecon.projection.weight_matrix`), reduced by
+  :func:`tomorecon.projection.reduce_system` inside the solver. It is the
+  reference the reduced path is tested against, and what the Monte-Carlo
+  seeding thresholds need.
+"""
 
 from __future__ import annotations
 
@@ -7,12 +21,17 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from tomorecon.core import progress
 from tomorecon.core.display import CompactRepr, short_value
+from tomorecon.core.errors import TomoreconError
 from tomorecon.core.memory import check_memory, format_count
+from tomorecon.core.threads import using_threads
 from tomorecon.metrics.peaks import ParticleMatch, detect_peaks, match_particles
 from tomorecon.metrics.quality import reconstruction_quality
 from tomorecon.preprocess.background import preprocess
-from tomorecon.projection.weights import ImagingSystem, weight_matrix
+from tomorecon.projection.active import ActiveSet, find_active_set
+from tomorecon.projection.footprints import ProjectorChoice, reduced_projector
+from tomorecon.projection.weights import ImagingSystem, weight_matrix, weight_matrix_memory
 from tomorecon.solvers import SolveResult, solve
 from tomorecon.synthesis.case import CaseConfig, SyntheticExperiment, run_case
 from tomorecon.theory.verdicts import SeedingVerdict, ghost_estimate, seeding_verdict
@@ -23,7 +42,7 @@ class CaseReconstruction(CompactRepr):
     """A reconstructed case frame, scored against its true volume."""
 
     experiment: SyntheticExperiment
-    system: ImagingSystem
+    system: object  # ImagingSystem (full path) or the reduced projector (reduced path)
     result: SolveResult
     volume: np.ndarray
     quality: float
@@ -34,43 +53,77 @@ class CaseReconstruction(CompactRepr):
     detected: np.ndarray | None = None  # peak positions, mm
     seeding: SeedingVerdict | None = None
     ghost_estimate: float | None = None
+    active: ActiveSet | None = None
+    projector: ProjectorChoice | None = None
+    timings: dict | None = None
+    seeding_note: str | None = None
+
+    @property
+    def path(self) -> str:
+        """``"reduced"`` (active set from the images) or ``"full"`` (whole weight matrix)."""
+        return "reduced" if self.active is not None else "full"
+
+    @property
+    def m_red(self) -> int | None:
+        if self.active is not None:
+            return self.active.m_red
+        return None if self.result.reduced is None else self.result.reduced.m_red
+
+    @property
+    def n_red(self) -> int | None:
+        if self.active is not None:
+            return self.active.n_red
+        return None if self.result.reduced is None else self.result.reduced.n_red
+
+    @property
+    def full_shape(self) -> tuple[int, int]:
+        """``(m, n)`` of the full system: its rows (pixels) and columns (voxels)."""
+        if self.active is not None:
+            return (self.active.n_rows_full, self.active.n_region)
+        return (self.system.n_rays, self.system.n_cells)
 
     def _repr_items(self) -> list[tuple[str, str]]:
-        res, red, m = self.result, self.result.reduced, self.match
+        res, m = self.result, self.match
         items = [("case", short_value(self.experiment.case.name, 24)),
                  ("method", short_value(res.method)), ("status", short_value(res.status)),
                  ("quality", short_value(self.quality)),
                  ("particles", short_value(self.experiment.particles[0].n))]
         if m is not None:
             items += [("n_ghosts", short_value(m.n_ghosts)), ("n_missed", short_value(m.n_missed))]
-        if red is not None:
-            items.append(("reduced", f"{red.m_red:,}x{red.n_red:,} of "
-                                     f"{self.system.n_rays:,}x{self.system.n_cells:,}"))
+        if self.m_red is not None:
+            mf, nf = self.full_shape
+            items.append(("reduced", f"{self.m_red:,}x{self.n_red:,} of {mf:,}x{nf:,}"))
         if self.seeding is not None:
             items.append(("seeding", short_value(self.seeding.prediction, 40)))
         return [*items, ("seconds", short_value(self.seconds))]
 
     def to_dict(self) -> dict:
-        red = self.result.reduced
         exp = self.experiment
+        mf, nf = self.full_shape
         return {
             "case": exp.case.name, "method": self.result.method,
             "particles": int(exp.particles[0].n), "n_cameras": len(exp.rig),
-            "n_rays": self.system.n_rays, "n_cells": self.system.n_cells,
-            "nnz": self.system.nnz,
-            "m_red": None if red is None else red.m_red,
-            "n_red": None if red is None else red.n_red,
+            "grid_shape": list(exp.grid.shape), "voxel_size_mm": exp.grid.voxel_size,
+            "path": self.path,
+            "n_rays": mf, "n_cells": nf,
+            "nnz": self.system.nnz if self.active is None else None,
+            "m_red": self.m_red, "n_red": self.n_red,
+            "nnz_reduced": (self.projector.nnz if self.projector is not None else
+                            None if self.result.reduced is None
+                            else int(self.result.reduced.projector.as_matrix().nnz)),
+            "projector": None if self.projector is None else self.projector.to_dict(),
             "ppp": exp.ppp, "source_density": exp.source_density,
             "quality": self.quality, "exact": None, "unique": None,
             "n_ghosts": None if self.match is None else self.match.n_ghosts,
             "n_missed": None if self.match is None else self.match.n_missed,
             "particles_found": None if self.match is None else self.match.to_dict(),
             "seeding": None if self.seeding is None else self.seeding.to_dict(),
+            "seeding_note": self.seeding_note,
             "ghost_estimate_per_particle": self.ghost_estimate,
             "status": self.result.status.value, "message": self.result.message,
             "n_iter": self.result.n_iter, "zero_threshold": self.zero_threshold,
             "weight_seconds": self.weight_seconds, "solve_seconds": self.result.seconds,
-            "seconds": self.seconds,
+            "seconds": self.seconds, "timings": self.timings,
         }
 
 
@@ -80,69 +133,210 @@ class CaseReconstruction(CompactRepr):
 _SOLVE_PER_NNZ = 72
 
 
+PROJECTORS = ("auto", "stored", "onthefly", "full")
+#: Working memory of an iterative solve on the reduced path, per active voxel and per
+#: active ray (the solution, its start, the back projection and the update's
+#: temporaries in float64; the forward products, ratios and per-part buffers).
+_RED_PER_VOXEL = 48
+_RED_PER_RAY = 8 * 12
+#: The full weight matrix is built for the seeding thresholds only up to this size.
+_THRESHOLD_MATRIX_BYTES = 2 << 30
+
+
 def reconstruct_case(case: CaseConfig, method: str | None = None, *, frame: int = 0,
                      experiment: SyntheticExperiment | None = None, thresholds: bool = True,
-                     system: ImagingSystem | None = None,
+                     system: ImagingSystem | None = None, projector: str = "auto",
+                     threads: int | None = None,
                      peak_threshold: float = 0.2, match_radius_voxels: float = 2.0,
                      max_memory: int | None = None,
                      **options) -> CaseReconstruction:
-    """Render a case (or take its experiment), build W, reconstruct one frame, score it.
+    """Render a case (or take its experiment), reconstruct one frame, score it.
 
     The images are background-subtracted and clipped at zero; pixels at or
     below ``zero_threshold`` counts (default: 3 read-noise standard deviations)
     count as zero measurements in the reduction.
 
+    Parameters
+    ----------
+    projector : {"auto", "stored", "onthefly", "full"}
+        The reduced path's projector (see the module docstring): ``"stored"``
+        keeps the reduced matrix (float32 weights, int32 indices),
+        ``"onthefly"`` computes weights from the footprints, ``"auto"`` stores
+        it when it fits in the memory budget. ``"full"`` builds the whole
+        weight matrix first (the reference path). Giving ``system`` (a weight
+        matrix, :class:`~tomorecon.projection.ImagingSystem`) implies ``"full"``
+        and reuses it; a reduced projector from an earlier call is not reused,
+        since it belongs to that frame's images.
+    threads : int, optional
+        Threads of the compiled kernels (default: every core).
+
     Ghosts: peaks of the reconstruction above ``peak_threshold`` times its
     maximum are matched to the true particles within ``match_radius_voxels``.
-    With ``thresholds``, Monte-Carlo critical sparsities of the weight matrix
-    (a few trials on a coarse grid of k, zero tolerance scaled to one particle)
-    place the seeding, beside the usual rough ghost-count estimate of the
-    tomographic PIV literature (:func:`tomorecon.theory.verdicts.ghost_estimate`,
-    cf. Elsinga et al. (2006, 2011)).
+    With ``thresholds``, Monte-Carlo critical sparsities of the full weight
+    matrix (a few trials on a coarse grid of k, zero tolerance scaled to one
+    particle) place the seeding, beside the usual rough ghost-count estimate
+    of the tomographic PIV literature
+    (:func:`tomorecon.theory.verdicts.ghost_estimate`, cf. Elsinga et al.
+    (2006, 2011)); they need the full matrix, which is built for them only up
+    to 2 GiB (beyond, ``seeding_note`` says why there is no verdict).
 
     Every stage estimates its memory first and refuses above ``max_memory``
-    bytes (default: the machine's memory): the synthesis
-    (:func:`tomorecon.synthesis.case.run_case`), the weight matrix
-    (:func:`tomorecon.projection.weights.weight_matrix`), the solve and the
-    Monte-Carlo thresholds.
+    bytes (default: the machine's memory).
     """
+    if projector not in PROJECTORS:
+        raise TomoreconError(f"projector must be one of {', '.join(PROJECTORS)}, got "
+                             f"{projector!r}")
+    if not isinstance(system, ImagingSystem):
+        system = None
+    with using_threads(threads):
+        return _reconstruct_case(case, method, frame, experiment, thresholds, system,
+                                 "full" if isinstance(system, ImagingSystem) else projector,
+                                 peak_threshold, match_radius_voxels, max_memory, options)
+
+
+def _reconstruct_case(case, method, frame, experiment, thresholds, system, projector,
+                      peak_threshold, match_radius_voxels, max_memory, options):
     t0 = time.perf_counter()
-    exp = experiment if experiment is not None else run_case(case, max_memory=max_memory)
+    timings: dict = {}
+    if experiment is None:
+        exp = run_case(case, max_memory=max_memory)
+        timings["synthesis"] = time.perf_counter() - t0
+    else:
+        exp = experiment
     rc = case.reconstruction
     method = method or rc.method
-    if system is None:
-        system = weight_matrix(exp.rig, exp.grid, footprint=rc.footprint,
-                               max_memory=max_memory)
-    check_memory(float(_SOLVE_PER_NNZ) * system.nnz + 64.0 * exp.grid.n_voxels,
-                 f"reconstructing case {case.name!r} with {method}", max_memory,
-                 detail=f"{format_count(system.nnz)} weights")
-    imgs = preprocess([r.image for r in exp.images[frame]], case.imaging.background)
-    b = system.measurements(imgs)
     zt = case.zero_threshold
+    imgs = preprocess([r.image for r in exp.images[frame]], case.imaging.background)
     opts = dict(options)
     if method in ("mart", "smart"):
         opts.setdefault("n_sweeps", rc.n_sweeps)
         opts.setdefault("relaxation", rc.relaxation)
-    res = solve(system, b, method, zero_tol=zt, **opts)
-    vol = system.volume(res.x)
-    q = reconstruction_quality(vol, exp.volumes[frame])
     g = exp.grid
-    pos, heights = detect_peaks(vol, origin=g.origin, voxel_size=g.voxel_size,
-                                threshold=peak_threshold * float(vol.max()) if vol.size else 0.0)
+    active = choice = None
+    t = time.perf_counter()
+    if projector == "full":
+        if system is None:
+            system = weight_matrix(exp.rig, g, footprint=rc.footprint, max_memory=max_memory)
+        timings["weights"] = time.perf_counter() - t
+        check_memory(float(_SOLVE_PER_NNZ) * system.nnz + 64.0 * g.n_voxels,
+                     f"reconstructing case {case.name!r} with {method}", max_memory,
+                     detail=f"{format_count(system.nnz)} weights")
+        t = time.perf_counter()
+        with progress.task(f"{method} reconstruction", total=None):
+            res = solve(system, system.measurements(imgs), method, zero_tol=zt, **opts)
+        timings["solve"] = time.perf_counter() - t
+        t = time.perf_counter()
+        vol = system.volume(res.x)
+        q = reconstruction_quality(vol, exp.volumes[frame])
+        weight_seconds = system.build_seconds
+    else:
+        active = find_active_set(exp.rig, g, imgs, zt, footprint=rc.footprint,
+                                 max_memory=max_memory)
+        timings["active_set"] = time.perf_counter() - t
+        t = time.perf_counter()
+        working = (float(_RED_PER_VOXEL) * active.n_red + float(_RED_PER_RAY) * active.m_red
+                   + 4.0 * g.n_voxels)
+        system, choice = reduced_projector(active, projector, working_bytes=working,
+                                           max_memory=max_memory)
+        timings["weights"] = weight_seconds = time.perf_counter() - t
+        t = time.perf_counter()
+        with progress.task(f"{method} reconstruction", total=None):
+            res = solve(system, active.b, method, reduce=False, **opts)
+        timings["solve"] = time.perf_counter() - t
+        t = time.perf_counter()
+        vol = system.volume(res.x)
+        q = sparse_quality(res.x, active.cols, exp.volumes[frame])
+    pos, heights = detect_peaks_in_slabs(vol, origin=g.origin, voxel_size=g.voxel_size,
+                                         threshold=peak_threshold * float(vol.max())
+                                         if vol.size else 0.0)
     match = match_particles(pos, exp.particles[frame].positions,
                             match_radius_voxels * g.voxel_size, heights)
+    timings["scoring"] = time.perf_counter() - t
     n_p = exp.particles[frame].n
     estimate = ghost_estimate(float(np.mean(exp.ppp)), case.imaging.diameter_px, len(exp.rig),
                               g.shape[2])
-    verdict = None
+    verdict, note = None, None
     if thresholds and n_p > 0:
-        from tomorecon.theory.critical import critical_sparsities
+        full = system if isinstance(system, ImagingSystem) else None
+        if full is None:
+            _, nbytes = weight_matrix_memory(exp.rig, g, footprint=rc.footprint)
+            if nbytes <= _THRESHOLD_MATRIX_BYTES:
+                full = weight_matrix(exp.rig, g, footprint=rc.footprint, max_memory=max_memory)
+            else:
+                note = (f"no seeding verdict: the Monte-Carlo thresholds need the full weight "
+                        f"matrix, about {nbytes / 2**30:.1f} GiB to build (limit 2 GiB)")
+        if full is not None:
+            from tomorecon.theory.critical import critical_sparsities
 
-        mean_i = float(np.mean(exp.particles[frame].intensities)) or 1.0
-        k_grid = np.unique(np.round(np.geomspace(max(1, n_p / 16), 16 * n_p, 12)).astype(int))
-        crit = critical_sparsities(system, "mc", n_trials=2, rng=case.seed, tol=zt / mean_i,
-                                   k_grid=k_grid, max_memory=max_memory)
-        verdict = seeding_verdict(crit, n_p, perturbed=True,
-                                  extra=f"rough ghost estimate {estimate:.2g} per particle")
+            t = time.perf_counter()
+            mean_i = float(np.mean(exp.particles[frame].intensities)) or 1.0
+            k_grid = np.unique(np.round(np.geomspace(max(1, n_p / 16), 16 * n_p,
+                                                     12)).astype(int))
+            crit = critical_sparsities(full, "mc", n_trials=2, rng=case.seed, tol=zt / mean_i,
+                                       k_grid=k_grid, max_memory=max_memory)
+            verdict = seeding_verdict(crit, n_p, perturbed=True,
+                                      extra=f"rough ghost estimate {estimate:.2g} per particle")
+            timings["thresholds"] = time.perf_counter() - t
     return CaseReconstruction(exp, system, res, vol, q, zt, time.perf_counter() - t0,
-                              system.build_seconds, match, pos, verdict, estimate)
+                              weight_seconds, match, pos, verdict, estimate, active, choice,
+                              timings, note)
+
+
+def sparse_quality(x_red: np.ndarray, cols: np.ndarray, truth: np.ndarray) -> float:
+    """Quality Q of a reconstruction that is ``x_red`` on the voxels ``cols`` and 0 elsewhere.
+
+    The same Q as :func:`tomorecon.metrics.reconstruction_quality` on the full
+    volumes, without building them: the cross and own sums of the
+    reconstruction only visit its voxels.
+    """
+    t = np.asarray(truth).reshape(-1)
+    x = np.asarray(x_red, dtype=np.float64)
+    tc = t[cols].astype(np.float64)
+    cross = float(x @ tc)
+    e1 = float(x @ x)
+    e0 = 0.0
+    step = 1 << 24
+    for s in range(0, t.size, step):
+        part = t[s:s + step].astype(np.float64)
+        e0 += float(part @ part)
+    if e1 == 0.0 and e0 == 0.0:
+        return 1.0
+    if e1 == 0.0 or e0 == 0.0:
+        return 0.0
+    return cross / np.sqrt(e1 * e0)
+
+
+#: Volumes larger than this are searched for peaks slab by slab.
+_PEAK_SLAB_VOXELS = 1 << 24
+
+
+def detect_peaks_in_slabs(volume: np.ndarray, *, origin, voxel_size: float,
+                          threshold: float) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`tomorecon.metrics.detect_peaks`, slab by slab along x for large volumes.
+
+    Every slab is searched with a one-plane halo on each side, and keeps the
+    peaks on its own planes: the same peaks as one search of the whole volume
+    (a plateau of equal maxima across a slab boundary, which needs exactly equal
+    values in neighbouring voxels, could be reported once per slab), with
+    temporaries bounded by the slab.
+    """
+    nx, ny, nz = volume.shape
+    plane = ny * nz
+    if volume.size <= _PEAK_SLAB_VOXELS or nx < 3:
+        return detect_peaks(volume, origin=origin, voxel_size=voxel_size, threshold=threshold)
+    planes = max(1, _PEAK_SLAB_VOXELS // plane)
+    origin = np.asarray(origin, dtype=np.float64)
+    pos_parts, h_parts = [], []
+    with progress.task("peaks", total=nx, unit="plane") as bar:
+        for x0 in range(0, nx, planes):
+            x1 = min(nx, x0 + planes)
+            lo, hi = max(0, x0 - 1), min(nx, x1 + 1)
+            o = origin + np.array([lo * voxel_size, 0.0, 0.0])
+            pos, h, idx = detect_peaks(volume[lo:hi], origin=o, voxel_size=voxel_size,
+                                       threshold=threshold, return_index=True)
+            ix = idx[:, 0] + lo
+            own = (ix >= x0) & (ix < x1)  # a voxel of the slab's own planes saw all its
+            pos_parts.append(pos[own])  # neighbours (through the halo): as in one search
+            h_parts.append(h[own])
+            bar.advance(x1 - x0)
+    return np.concatenate(pos_parts), np.concatenate(h_parts)
