@@ -1,4 +1,5 @@
-"""``tomorecon reconstruct``: a synthetic lattice instance, reconstructed and scored."""
+"""``tomorecon reconstruct``: a synthetic lattice instance or a camera case, reconstructed and
+scored; ``--case CASE.toml -o OUT`` also writes the volume (``.vti``, ``.npz``) and the report."""
 
 from __future__ import annotations
 
@@ -16,7 +17,21 @@ from tomorecon.cli._common import (
     pos_int,
 )
 from tomorecon.geometry import GEOMETRY_NAMES
+from tomorecon.io.output_set import MANIFEST
 from tomorecon.solvers import METHODS
+
+#: The choices of ``--projector``; ``auto`` is the default.
+PROJECTORS = ("stored", "onthefly", "auto")
+#: The output set of ``reconstruct -o``: its manifest's format is ``tomorecon.reconstruct``.
+KIND = "reconstruct"
+#: Options of the camera form only: their dest, how the user names them, why.
+_CASE_ONLY = (
+    ("out", "-o/--out", "a lattice instance has no voxel grid to write"),
+    ("overwrite", "--overwrite", "it goes with -o/--out"),
+    ("write_truth", "--write-truth", "it goes with -o/--out"),
+    ("projector", "--projector", "lattice matrices are always stored"),
+    ("threads", "--threads", "lattice instances run no compiled kernels"),
+)
 
 
 def add_reconstruct_command(sub: argparse._SubParsersAction, **common) -> None:
@@ -29,8 +44,12 @@ def add_reconstruct_command(sub: argparse._SubParsersAction, **common) -> None:
             "of a lattice geometry, compute the measurements, reduce the system, reconstruct, "
             "and report reduced sizes, exact recovery, the uniqueness verdict (lp), quality Q, "
             "ghost cells, missed particles, status and time. Camera form (--case CASE.toml): "
-            "render the case's images, build the weight matrix, reconstruct frame 0 and report "
-            "Q against the true volume and the run time."
+            "render the case's images, build the weights (of the voxels the images leave "
+            "possible; see --projector), reconstruct frame 0 and report "
+            "Q against the true volume and the run time; with -o OUT also write the volume "
+            "(volume.vti for ParaView, volume.npz), report.json and manifest.json. OUT is "
+            "written whole or not at all; it may be new, empty or an earlier reconstruct "
+            "output, which is replaced whole."
         ),
     )
     p.add_argument("--case", default=None, metavar="CASE.toml",
@@ -59,8 +78,24 @@ def add_reconstruct_command(sub: argparse._SubParsersAction, **common) -> None:
     p.add_argument("--seed", type=nonneg_int, default=None, metavar="S",
                    help="random seed (default 0; a case file has its own)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.add_argument("-o", "--out", "--output", dest="out", default=None, metavar="OUT",
+                   help="--case only: write volume.vti, volume.npz, report.json and "
+                        "manifest.json to the folder OUT")
+    p.add_argument("--overwrite", action="store_true",
+                   help="replace OUT whole even if it is not an earlier reconstruct output")
+    p.add_argument("--write-truth", action="store_true",
+                   help="with -o: also write the case's true volume (truth.vti, truth.npz) "
+                        "to compare against")
+    p.add_argument("--projector", choices=PROJECTORS, default=None,
+                   help="--case only: the reduced system's weights stored as a matrix "
+                        "(stored), computed from the footprints in every sweep (onthefly), or "
+                        "stored when they fit in the memory limit (auto, the default)")
+    p.add_argument("--threads", type=pos_int, default=None, metavar="N",
+                   help="--case only: threads of the compiled kernels (default: every "
+                        "available core)")
     add_memory_argument(p)
     p.set_defaults(func=run_reconstruct)
+
 
 
 def run_reconstruct(args: argparse.Namespace) -> int:
@@ -75,6 +110,9 @@ def run_reconstruct(args: argparse.Namespace) -> int:
             raise UsageError("argument --perturbed: not with --case (camera weights are not "
                              "lattice matrices)")
         return _run_case(args)
+    for opt, name, why in _CASE_ONLY:
+        if getattr(args, opt) not in (None, False):
+            raise UsageError(f"argument {name}: only with --case ({why})")
     args.intensity = args.intensity or "binary"
     args.ghost_threshold = 0.1 if args.ghost_threshold is None else args.ghost_threshold
     args.exact_tol = 1e-6 if args.exact_tol is None else args.exact_tol
@@ -140,37 +178,116 @@ def _run_case(args: argparse.Namespace) -> int:
     from tomorecon.io.cases import load_case
     from tomorecon.pipeline.case import reconstruct_case
 
+    if args.out is None:
+        for opt in ("overwrite", "write_truth"):
+            if getattr(args, opt):
+                raise UsageError(f"argument --{opt.replace('_', '-')}: only with -o/--out")
+    else:
+        from tomorecon.io.output_set import check_target
+
+        check_target(args.out, KIND, overwrite=args.overwrite, option="argument -o/--out",
+                     overwrite_option="--overwrite")  # before the run, not after it
+    engine = _engine_options(args)
     case = load_case(args.case)
     options = {}
     if args.sweeps is not None:
         if (args.method or case.reconstruction.method) not in ("mart", "smart"):
             raise UsageError("argument --sweeps: applies only to --method mart or smart")
         options["n_sweeps"] = args.sweeps
-    rec = reconstruct_case(case, args.method, max_memory=memory_limit(args), **options)
+    limit = memory_limit(args)
+    rec = reconstruct_case(case, args.method, max_memory=limit, **engine, **options)
     info = rec.to_dict()
     _warn(rec.seeding)
+    written = None if args.out is None else _write_case(rec, info, args, limit)
     if args.json:
         print(dump_json(info))
         return 0
     ppp = ", ".join(f"{x:.4f}" for x in info["ppp"])
+    system = f"{_count(info['n_rays'])} pixels x {_count(info['n_cells'])} voxels"
+    if info.get("nnz") is not None:  # the full weight matrix was built
+        system += f", {info['nnz']:,} weights (built in {info['weight_seconds']:.2f} s)"
     rows = [
         ("case", f"{case.name}: {info['particles']} particles, {info['n_cameras']} cameras, "
                  f"ppp {ppp}"),
-        ("system", f"{info['n_rays']:,} pixels x {info['n_cells']:,} voxels, "
-                   f"{info['nnz']:,} weights (built in {info['weight_seconds']:.2f} s)"),
-        ("reduced system", f"{info['m_red']:,} x {info['n_red']:,} (zero threshold "
-                           f"{info['zero_threshold']:g} counts)"),
+        ("system", system),
+        ("reduced system", f"{_count(info['m_red'])} x {_count(info['n_red'])} (zero "
+                           f"threshold {info['zero_threshold']:g} counts)"),
+    ]
+    chosen = info.get("projector")
+    if isinstance(chosen, dict):  # the reduced path: which projector, and why
+        rows.append(("projector", f"{chosen.get('projector')} (asked {chosen.get('requested')}"
+                                  f"): {_count(chosen.get('nnz_reduced'))} weights, built in "
+                                  f"{info['weight_seconds']:.2f} s; {chosen.get('reason')}"))
+    seeding = _verdict_text(rec.seeding)
+    if rec.seeding is None and info.get("seeding_note"):
+        seeding = str(info["seeding_note"])
+    rows += [
         ("method", f"{info['method']}: {info['status']}, {info['n_iter']} iterations"),
         ("quality Q", f"{info['quality']:.4f} against the true volume"),
         ("particles", f"{info['particles_found']['n_matched']} found, {info['n_ghosts']} ghosts, "
                       f"{info['n_missed']} missed (peaks matched within "
                       f"{info['particles_found']['match_radius_mm']:.3g} mm)"),
-        ("seeding", _verdict_text(rec.seeding) + (
+        ("seeding", seeding + (
             f"; rough ghost estimate {info['ghost_estimate_per_particle']:.2g} per particle")),
         ("seconds", f"{info['seconds']:.2f} (solve {info['solve_seconds']:.2f})"),
     ]
+    if written is not None:
+        rows.append(("wrote", f"{args.out}: {', '.join(written)} and {MANIFEST}"))
     print(format_table(rows))
     return 0
+
+
+def _count(value) -> str:
+    """A count with thousands separators, or "-" when the run did not compute it."""
+    return "-" if value is None else f"{value:,}"
+
+
+def _engine_options(args: argparse.Namespace) -> dict:
+    """``--projector`` and ``--threads`` as keywords of ``reconstruct_case``."""
+    from tomorecon.core.threads import available_cores
+
+    engine: dict = {}
+    if args.projector is not None:
+        engine["projector"] = args.projector
+    if args.threads is not None:
+        cores = available_cores()
+        if args.threads > cores:
+            raise UsageError(f"argument --threads: at most {cores} cores are available to "
+                             f"this process, got {args.threads}")
+        engine["threads"] = args.threads
+    return engine
+
+
+def _write_case(rec, info: dict, args: argparse.Namespace, limit: int | None) -> list[str]:
+    """The output set of ``-o OUT``: the volume(s), report.json, manifest.json; the file names."""
+    from tomorecon.io.output_set import OutputSet
+    from tomorecon.io.volume_files import write_volume
+
+    exp = rec.experiment
+    grid = exp.grid
+    common = {"case": info["case"], "frame": 0, "seed": exp.case.seed}
+    names = []
+    with OutputSet(args.out, KIND, overwrite=args.overwrite, option="argument -o/--out",
+                   overwrite_option="--overwrite") as out:
+        write_volume(out.dir, rec.volume, grid, stem="volume", value_units="counts",
+                     metadata={**common, "kind": "reconstruction", "method": info["method"],
+                               "status": info["status"], "quality": info["quality"]},
+                     max_memory=limit)
+        names += ["volume.vti", "volume.npz"]
+        if args.write_truth:
+            write_volume(out.dir, exp.volumes[0], grid, stem="truth", value_units="counts",
+                         metadata={**common, "kind": "truth",
+                                   "particles": info["particles"]},
+                         max_memory=limit)
+            names += ["truth.vti", "truth.npz"]
+        (out.dir / "report.json").write_text(dump_json(info) + "\n")
+        names.append("report.json")
+        out.manifest.update({
+            "case": info["case"], "method": info["method"], "seed": exp.case.seed,
+            "frame": 0, "grid_shape": list(grid.shape), "voxel_size_mm": grid.voxel_size,
+            "origin_mm": grid.origin.tolist(), "truth": bool(args.write_truth),
+        })
+    return names
 
 
 def _verdict_text(verdict) -> str:

@@ -1,9 +1,11 @@
-"""Every file format: saved geometries, rigs, TOML case files, VTK, the phase store, writers."""
+"""Every file format: saved geometries, rigs, TOML case files, VTK, volumes, the phase store,
+writers."""
 
 from tomorecon.io.cases import load_case, parse_case
 from tomorecon.io.geometry_files import load_geometry, metadata_path, save_geometry
 from tomorecon.io.phase_store import PhaseStore
 from tomorecon.io.rig_files import load_rig, save_rig
+from tomorecon.io.volume_files import read_volume_npz, write_volume
 
 __all__ = [
     "PhaseStore",
@@ -12,6 +14,8 @@ __all__ = [
     "load_rig",
     "metadata_path",
     "parse_case",
+    "read_volume_npz",
     "save_geometry",
     "save_rig",
+    "write_volume",
 ]

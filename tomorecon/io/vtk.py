@@ -46,7 +46,8 @@ INTENSITY = "intensity"
 
 
 def export_volume_vtk(volume: np.ndarray, *, origin, voxel_size: float,
-                      path: str | Path) -> Path:
+                      path: str | Path, name: str = INTENSITY,
+                      field_data: Mapping[str, object] | None = None) -> Path:
     """Write a voxel volume as VTK ImageData (``.vti``), compressed, for ParaView.
 
     Parameters
@@ -64,6 +65,13 @@ def export_volume_vtk(volume: np.ndarray, *, origin, voxel_size: float,
     path : str or Path
         A ``.vti`` file; parent folders are created, an existing file is
         replaced (atomically: never left half-written).
+    name : str
+        Name of the point-data array (default ``"intensity"``, the name
+        :func:`load_volume_vtk` prefers).
+    field_data : mapping of str to str or array_like, optional
+        Arrays of the whole image (VTK field data, shown in ParaView's
+        *Information* panel): a string becomes a one-entry string array
+        (``{"units": "mm"}``), anything else a finite float64 array.
 
     Returns
     -------
@@ -74,6 +82,8 @@ def export_volume_vtk(volume: np.ndarray, *, origin, voxel_size: float,
     ------
     TomoreconError
         For a bad parameter (named in the message).
+    TypeError
+        When ``name`` is not a string or ``field_data`` not a mapping.
     OSError
         When VTK cannot write the file (the target is then left as it was).
 
@@ -87,7 +97,37 @@ def export_volume_vtk(volume: np.ndarray, *, origin, voxel_size: float,
     org = check_origin(origin)
     vs = check_float("voxel_size", voxel_size, minimum=0.0, strict=True)
     out = check_suffix(path, ".vti")
-    return _write_xml(_image_data(vol, org, vs), out, "vtkXMLImageDataWriter")
+    if not isinstance(name, str):
+        raise TypeError(f"name must be a string, got {type(name).__name__}")
+    if not name:
+        raise TomoreconError("name must be a non-empty string")
+    fields = _field_arrays(field_data)
+    image = _image_data(vol, org, vs, name)
+    for key, value in fields.items():
+        image.field_data[key] = value
+    return _write_xml(image, out, "vtkXMLImageDataWriter")
+
+
+def _field_arrays(field_data: object) -> dict[str, object]:
+    """``field_data`` checked: names to a one-string list or a finite float64 array."""
+    if field_data is None:
+        return {}
+    if not isinstance(field_data, Mapping):
+        raise TypeError(f"field_data must be a mapping of names to values, got "
+                        f"{type(field_data).__name__}")
+    out: dict[str, object] = {}
+    for key, value in field_data.items():
+        if not isinstance(key, str) or not key:
+            raise TomoreconError(f"field_data: names must be non-empty strings, got {key!r}")
+        if isinstance(value, str):
+            out[key] = [value]
+            continue
+        arr = np.atleast_1d(np.asarray(value, dtype=np.float64))
+        if arr.ndim != 1 or arr.size == 0 or not np.all(np.isfinite(arr)):
+            raise TomoreconError(f"field_data[{key!r}] must be a string or finite numbers, "
+                                 f"got shape {arr.shape}")
+        out[key] = arr
+    return out
 
 def export_particles_vtk(positions: np.ndarray, path: str | Path,
                          intensities: np.ndarray | None = None) -> Path:
@@ -301,11 +341,12 @@ def _check_volume(volume: object) -> np.ndarray:
     return vol
 
 
-def _image_data(vol: np.ndarray, origin: np.ndarray, voxel_size: float):
+def _image_data(vol: np.ndarray, origin: np.ndarray, voxel_size: float,
+                name: str = INTENSITY):
     """PyVista ImageData with the voxel centres as points (``origin`` = the grid corner)."""
     grid = _pyvista().ImageData(dimensions=vol.shape, spacing=(voxel_size,) * 3,
                                 origin=tuple(origin + voxel_size / 2))
-    grid.point_data[INTENSITY] = vol.ravel(order="F")  # VTK's x index runs fastest
+    grid.point_data[name] = vol.ravel(order="F")  # VTK's x index runs fastest
     return grid
 
 

@@ -16,6 +16,7 @@ Two paths lead from the images to the volume:
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from dataclasses import dataclass
 
@@ -242,6 +243,12 @@ def _reconstruct_case(case, method, frame, experiment, thresholds, system, proje
         t = time.perf_counter()
         with progress.task(f"{method} reconstruction", total=None):
             res = solve(system, active.b, method, reduce=False, **opts)
+        # rays that measured light although every voxel they see is proven empty (noise
+        # above the zero threshold): what the full path's solver reports as dark rays
+        dark = int(np.count_nonzero(system.forward(np.ones(system.n_cells)) == 0))
+        message = res.message + (f"; {dark} ray(s) above zero_tol cross only cells proven "
+                                 f"empty (noise), left unexplained" if dark else "")
+        res = dataclasses.replace(res, info={**res.info, "dark_rays": dark}, message=message)
         timings["solve"] = time.perf_counter() - t
         t = time.perf_counter()
         vol = system.volume(res.x)
