@@ -16,6 +16,7 @@ import numpy as np
 from scipy.special import erf
 
 from tomorecon.camera.rig import CameraRig, circular_rig, inline_rig
+from tomorecon.core import progress
 from tomorecon.core.display import CompactRepr, shape_text, short_value
 from tomorecon.core.errors import TomoreconError
 from tomorecon.core.memory import check_memory, format_count
@@ -189,19 +190,75 @@ def world_pixel_size(rig: CameraRig, point: np.ndarray) -> float:
     return float(np.mean(sizes))
 
 
+# Grids of more voxels than this get a float32 true volume by default (half the
+# memory; Q changes by about 1e-8). Smaller ones stay float64, bit for bit as before.
+FLOAT32_VOXELS = 1 << 24
+
+# Entries (particles x window voxels) of one chunk of true_volume on a grid of at
+# most _VOLUME_SPAN voxels: bounds its temporaries (the weights, indices, masks and
+# selections, measured 24-36 bytes an entry) beside one float64 bincount of the grid.
+_VOLUME_CHUNK_ENTRIES = 1 << 22
+
+# Larger grids (and float32 volumes) are accumulated in x-slabs, the particles
+# sorted by x: in chunks of at most _SLAB_CHUNK_ENTRIES entries (8 MB arrays, which
+# the allocator reuses instead of faulting fresh pages in for every chunk) whose
+# windows span at most _VOLUME_SPAN voxels (but one window's planes at least), into
+# two float64 slab buffers of that size (the planes not yet final, swapped as the
+# slab moves on).
+_SLAB_CHUNK_ENTRIES = 1 << 20
+_VOLUME_SPAN = 1 << 23
+
+
+def _volume_dtype(grid: VoxelGrid, dtype: object = None) -> np.dtype:
+    if dtype is None:
+        return np.dtype(np.float32 if grid.n_voxels > FLOAT32_VOXELS else np.float64)
+    dt = np.dtype(dtype)
+    if dt not in (np.dtype(np.float32), np.dtype(np.float64)):
+        raise TomoreconError(f"dtype must be float32 or float64, got {dt}")
+    return dt
+
+
+def _in_order(grid: VoxelGrid, dt: np.dtype) -> bool:
+    """Whether :func:`true_volume` accumulates the whole grid in particle order."""
+    return dt == np.float64 and grid.n_voxels <= _VOLUME_SPAN
+
+
+def _window_width(sigma_mm: float, voxel_size: float) -> int:
+    sig = max(sigma_mm / voxel_size, 1e-6)
+    return 2 * (math.ceil(3 * sig) + 1) + 1
+
+
 def true_volume(grid: VoxelGrid, positions: np.ndarray, intensities: np.ndarray,
-                sigma_mm: float) -> np.ndarray:
+                sigma_mm: float, *, dtype: object = None,
+                progress_name: str = "true volume") -> np.ndarray:
     """The exact volume: each particle a voxel-integrated 3D Gaussian of std ``sigma_mm``.
 
     Its sum over the voxels is the particle's intensity (away from the grid's
     border), the same units as a reconstruction from images whose weights sum
     to one per voxel and camera.
+
+    ``dtype`` is float64 or float32; by default float64 up to
+    :data:`FLOAT32_VOXELS` voxels and float32 above (a lab-size grid of 1.6e8
+    voxels: 0.64 GB instead of 1.28). The sums are always taken in float64 and
+    rounded once, so a float32 volume is the float64 one to float32 rounding.
+    A float64 volume of at most ``2^23`` voxels is accumulated in particle
+    order; larger grids and float32 volumes slab by slab along x, the particles
+    sorted by x, so that no temporary spans the whole grid. The chunks of
+    particles are reported as the :mod:`tomorecon.core.progress` task
+    ``progress_name``.
     """
-    vol = np.zeros(grid.n_voxels)
+    dt = _volume_dtype(grid, dtype)
+    vol = np.zeros(grid.n_voxels, dtype=dt)
+    positions = np.asarray(positions, dtype=np.float64).reshape(-1, 3)
+    intensities = np.asarray(intensities, dtype=np.float64).reshape(-1)
     if positions.shape[0] == 0:
         return vol.reshape(grid.shape)
     s = grid.voxel_size
     rel = (positions - grid.origin) / s  # continuous voxel coordinates, centres at i + 1/2
+    in_order = _in_order(grid, dt)
+    if not in_order:  # x-slabs: particles sorted by the plane they lie in
+        order = np.argsort(np.floor(rel[:, 0]), kind="stable")
+        rel, intensities = rel[order], intensities[order]
     sig = max(sigma_mm / s, 1e-6)
     half = math.ceil(3 * sig) + 1
     offs = np.arange(-half, half + 1)
@@ -219,44 +276,132 @@ def true_volume(grid: VoxelGrid, positions: np.ndarray, intensities: np.ndarray,
         if offs.size > grid.shape[a]:
             w = np.where(np.abs(idx - base[:, None]) <= half, w, 0.0)
         axes.append((idx, w))
-    (ix, wx), (iy, wy), (iz, wz) = axes
-    nx, ny, nz = grid.shape
-    per_particle = wx.shape[1] * wy.shape[1] * wz.shape[1]
-    chunk = max(1, _VOLUME_CHUNK_ENTRIES // per_particle)
-    for c in range(0, positions.shape[0], chunk):
-        p = slice(c, c + chunk)
-        w = (wx[p, :, None, None] * wy[p, None, :, None] * wz[p, None, None, :]
-             * intensities[p, None, None, None])
-        X = np.broadcast_to(ix[p, :, None, None], w.shape)
-        Y = np.broadcast_to(iy[p, None, :, None], w.shape)
-        Z = np.broadcast_to(iz[p, None, None, :], w.shape)
-        ok = (X >= 0) & (X < nx) & (Y >= 0) & (Y < ny) & (Z >= 0) & (Z < nz) & (w > 0)
-        flat = (X[ok] * ny + Y[ok]) * nz + Z[ok]
-        vol += np.bincount(flat, weights=w[ok], minlength=grid.n_voxels)
+    if in_order:
+        _accumulate_in_order(vol, grid.shape, axes, intensities, progress_name)
+    else:
+        _accumulate_slabs(vol, grid.shape, axes, intensities, progress_name)
     return vol.reshape(grid.shape)
 
 
-# Entries (particles x window voxels) of one chunk of true_volume: bounds its
-# temporaries (the weights, indices, masks and selections, measured 24-36 bytes an entry).
-_VOLUME_CHUNK_ENTRIES = 1 << 22
+def _chunk_entries(axes: list, intensities: np.ndarray, p: slice,
+                   shape: tuple[int, int, int], mask: bool = True):
+    """Flat voxel indices and weights of the window voxels of particles ``p``.
+
+    With ``mask``, only the entries inside the grid with a positive weight;
+    without, every entry (the windows must lie inside the grid).
+    """
+    (ix, wx), (iy, wy), (iz, wz) = axes
+    nx, ny, nz = shape
+    w = (wx[p, :, None, None] * wy[p, None, :, None] * wz[p, None, None, :]
+         * intensities[p, None, None, None])
+    if not mask:
+        flat = ((ix[p, :, None, None] * ny + iy[p, None, :, None]) * nz
+                + iz[p, None, None, :])
+        return flat.ravel(), w.ravel()
+    X = np.broadcast_to(ix[p, :, None, None], w.shape)
+    Y = np.broadcast_to(iy[p, None, :, None], w.shape)
+    Z = np.broadcast_to(iz[p, None, None, :], w.shape)
+    ok = (X >= 0) & (X < nx) & (Y >= 0) & (Y < ny) & (Z >= 0) & (Z < nz) & (w > 0)
+    return (X[ok] * ny + Y[ok]) * nz + Z[ok], w[ok]
 
 
-def true_volume_memory(grid: VoxelGrid, n_particles: int, sigma_mm: float) -> float:
+def _accumulate_in_order(vol: np.ndarray, shape: tuple[int, int, int], axes: list,
+                         intensities: np.ndarray, progress_name: str) -> None:
+    """Add the particles' windows to ``vol`` (float64, flat), in particle order."""
+    n = intensities.shape[0]
+    per_particle = math.prod(w.shape[1] for _, w in axes)
+    chunk = max(1, _VOLUME_CHUNK_ENTRIES // per_particle)
+    starts = range(0, n, chunk)
+    with progress.task(progress_name, total=len(starts), unit="chunk") as t:
+        for c in starts:
+            flat, w = _chunk_entries(axes, intensities, slice(c, c + chunk), shape)
+            vol += np.bincount(flat, weights=w, minlength=vol.size)
+            t.advance()
+
+
+def _accumulate_slabs(vol: np.ndarray, shape: tuple[int, int, int], axes: list,
+                      intensities: np.ndarray, progress_name: str) -> None:
+    """Add the particles' windows to ``vol`` (flat) slab by slab along x.
+
+    The particles are sorted by x, so the chunks' first planes never decrease:
+    every plane before the current chunk's first is final and is written to
+    ``vol`` (rounded once to its dtype) from the float64 slab buffer.
+    """
+    (ix, wx), (iy, _), (iz, _) = axes
+    nx, ny, nz = shape
+    plane = ny * nz
+    n = intensities.shape[0]
+    per_particle = math.prod(w.shape[1] for _, w in axes)
+    chunk = max(1, _SLAB_CHUNK_ENTRIES // per_particle)
+    x_first = np.clip(ix[:, 0], 0, nx)  # each window's planes [x_first, x_last)
+    x_last = np.clip(ix[:, -1] + 1, 0, nx)
+    inside = ((ix[:, 0] >= 0) & (ix[:, -1] < nx) & (iy[:, 0] >= 0) & (iy[:, -1] < ny)
+              & (iz[:, 0] >= 0) & (iz[:, -1] < nz))
+    max_planes = max(1, _VOLUME_SPAN // max(plane, 1), wx.shape[1])
+    bounds = []  # (first particle, last + 1, x_lo, x_hi) of each chunk with planes
+    start = 0
+    while start < n:
+        limit = int(x_first[start]) + max_planes - wx.shape[1]
+        stop = min(start + chunk, max(start + 1, int(np.searchsorted(x_first, limit, "right"))))
+        x_lo, x_hi = int(x_first[start]), int(x_last[start:stop].max())
+        if x_hi > x_lo:
+            bounds.append((start, stop, x_lo, x_hi))
+        start = stop
+    if not bounds:
+        return
+    cap = max(x_hi - x_lo for _, _, x_lo, x_hi in bounds)
+    bufs = [np.zeros(cap * plane), np.zeros(cap * plane)]
+    used = [0, 0]  # planes of each buffer that may hold nonzeros
+    cur, a_lo = 0, bounds[0][2]  # bufs[cur] holds planes [a_lo, a_lo + cap)
+    with progress.task(progress_name, total=len(bounds), unit="chunk") as t:
+        for c0, c1, x_lo, x_hi in bounds:
+            if x_lo > a_lo:  # planes [a_lo, x_lo) are final; the rest moves to the other buffer
+                shift, a, b = x_lo - a_lo, bufs[cur], bufs[1 - cur]
+                done = min(shift, used[cur])
+                vol[a_lo * plane:(a_lo + done) * plane] = a[:done * plane]
+                keep = max(used[cur] - shift, 0)
+                b[:keep * plane] = a[shift * plane:(shift + keep) * plane]
+                b[keep * plane:used[1 - cur] * plane] = 0.0
+                used[1 - cur], cur, a_lo = keep, 1 - cur, x_lo
+            a = bufs[cur]
+            p = np.arange(c0, c1)
+            for sel, mask in ((p[inside[c0:c1]], False), (p[~inside[c0:c1]], True)):
+                if sel.size:
+                    flat, w = _chunk_entries(axes, intensities, sel, shape, mask=mask)
+                    np.add.at(a, flat - a_lo * plane, w)
+            used[cur] = max(used[cur], x_hi - a_lo)
+            t.advance()
+    vol[a_lo * plane:(a_lo + used[cur]) * plane] = bufs[cur][:used[cur] * plane]
+
+
+def true_volume_memory(grid: VoxelGrid, n_particles: int, sigma_mm: float,
+                       dtype: object = None) -> float:
     """Estimated peak memory, bytes, of :func:`true_volume`.
 
-    The volume and one ``bincount`` of it (16 bytes a voxel); per particle,
-    its per-axis window indices and weights (16 bytes per window voxel of each
-    axis) and the temporaries of one axis (40 bytes); and the chunk temporaries, 40
-    bytes per (particle, window voxel) entry, in chunks of at most 2^22 entries
-    but never less than one particle's window.
+    The volume (4 or 8 bytes a voxel, see ``dtype`` there); per particle, its
+    position and intensity copies and sort (64 bytes), its per-axis window
+    indices and weights (16 bytes per window voxel of each axis) and the
+    temporaries of one axis (40 bytes); and the accumulation. In particle order
+    (float64, at most ``2^23`` voxels): one float64 ``bincount`` of the grid and
+    the chunk temporaries, 40 bytes per (particle, window voxel) entry, in
+    chunks of at most 2^22 entries but never less than one particle's window.
+    In slabs: two float64 slab buffers of at most ``2^23`` voxels (but one
+    window's planes at least) and the temporaries of chunks of at most 2^20
+    entries.
     """
-    sig = max(sigma_mm / grid.voxel_size, 1e-6)
-    width = 2 * (math.ceil(3 * sig) + 1) + 1
+    dt = _volume_dtype(grid, dtype)
+    width = _window_width(sigma_mm, grid.voxel_size)
     widths = [min(width, n) for n in grid.shape]
     per_particle = math.prod(widths)
-    entries = max(min(_VOLUME_CHUNK_ENTRIES, n_particles * per_particle), per_particle)
-    return (16.0 * grid.n_voxels + 40.0 * entries
-            + (16.0 * sum(widths) + 40.0 * max(widths) + 48.0) * n_particles)
+    if _in_order(grid, dt):
+        entries = max(min(_VOLUME_CHUNK_ENTRIES, n_particles * per_particle), per_particle)
+        accumulate = 8.0 * grid.n_voxels
+    else:
+        entries = max(min(_SLAB_CHUNK_ENTRIES, n_particles * per_particle), per_particle)
+        plane = grid.shape[1] * grid.shape[2]
+        accumulate = 16.0 * min(grid.n_voxels, max(_VOLUME_SPAN, widths[0] * plane))
+    return (float(dt.itemsize) * grid.n_voxels + 40.0 * entries + accumulate
+            + (16.0 * sum(widths) + 40.0 * max(widths) + 112.0) * n_particles)
 
 
 # Seeding, advection (RK4 stages) and both particle sets, per particle: measured with
@@ -293,7 +438,9 @@ def _case_memory(case: CaseConfig, grid: VoxelGrid, rig: CameraRig) -> float:
     images = sum(per_kept * cam.n_pixels for cam in rig)  # one frame, kept
     render = render_memory(rig, n, im.diameter_px, im.bit_depth)
     sigma_mm = im.diameter_px / 4.0 * world_pixel_size(rig, grid.center)
-    volumes = 8.0 * grid.n_voxels + true_volume_memory(grid, n, sigma_mm)
+    # the first volume, kept, while the second is built
+    volumes = (float(_volume_dtype(grid).itemsize) * grid.n_voxels
+               + true_volume_memory(grid, n, sigma_mm))
     return float(_PARTICLE_BYTES) * n + max(images + render, 2 * images + volumes)
 
 
@@ -371,6 +518,11 @@ def _check_signal(case: CaseConfig, images: list, frame: int) -> None:
 def run_case(case: CaseConfig, *, max_memory: int | None = None) -> SyntheticExperiment:
     """Seed, advect, render and voxelise a case. Deterministic in ``case.seed``.
 
+    The true volumes are float64, or float32 on grids of more than
+    :data:`FLOAT32_VOXELS` voxels (see :func:`true_volume`). Rendering each
+    frame and building each true volume are :mod:`tomorecon.core.progress`
+    tasks ("rendering frame 0", "true volume frame 0", ...).
+
     Before anything large is allocated, the peak memory is estimated
     (:func:`case_memory`) and every camera is checked to see the volume; after
     the first frame is rendered, every camera must record some particle image
@@ -426,17 +578,21 @@ def run_case(case: CaseConfig, *, max_memory: int | None = None) -> SyntheticExp
     kw = {"diameter_px": im.diameter_px, "background": im.background,
           "read_noise": im.read_noise, "shot_noise": im.shot_noise, "gain": im.gain,
           "bit_depth": im.bit_depth}
-    imgs0 = render_images(rig, p0, rng=rng_img0, max_memory=max_memory, **kw)
+    imgs0 = render_images(rig, p0, rng=rng_img0, max_memory=max_memory,
+                          progress_name="rendering frame 0", **kw)
     _check_signal(case, imgs0, 0)
-    imgs1 = render_images(rig, p1, rng=rng_img1, max_memory=max_memory, **kw)
+    imgs1 = render_images(rig, p1, rng=rng_img1, max_memory=max_memory,
+                          progress_name="rendering frame 1", **kw)
     sigma_mm = im.diameter_px / 4.0 * world_pixel_size(rig, grid.center)
-    vols = (true_volume(grid, p0.positions, p0.intensities, sigma_mm),
-            true_volume(grid, p1.positions, p1.intensities, sigma_mm))
+    vols = tuple(true_volume(grid, p.positions, p.intensities, sigma_mm,
+                             progress_name=f"true volume frame {f}")
+                 for f, p in enumerate((p0, p1)))
     return SyntheticExperiment(case, rig, grid, (p0, p1), (imgs0, imgs1), vols,
                                sigma_mm / grid.voxel_size)
 
 
 __all__ = [
+    "FLOAT32_VOXELS",
     "CaseConfig",
     "FlowConfig",
     "ImagingConfig",

@@ -72,6 +72,7 @@ from scipy.special import ndtr
 
 from tomorecon.camera.pinhole import PinholeCamera
 from tomorecon.camera.rig import CameraRig
+from tomorecon.core import progress
 from tomorecon.core.checks import RNGLike, as_generator, check_float, check_int
 from tomorecon.core.display import CompactRepr
 from tomorecon.core.errors import TomoreconError
@@ -222,7 +223,8 @@ def render_images(rig: CameraRig | PinholeCamera | Iterable[PinholeCamera],
                   particles: Particles, *, diameter_px: float = 3.0, background: float = 0.0,
                   read_noise: float = 0.0, shot_noise: bool = False, gain: float = 1.0,
                   bit_depth: int = 16, full_scale: float | None = None,
-                  rng: RNGLike = None, max_memory: int | None = None) -> list[RenderedImage]:
+                  rng: RNGLike = None, max_memory: int | None = None,
+                  progress_name: str = "rendering images") -> list[RenderedImage]:
     """Render the image every camera of a rig records of a particle field.
 
     The image model (pixel-integrated Gaussian spots, background, shot and
@@ -256,6 +258,9 @@ def render_images(rig: CameraRig | PinholeCamera | Iterable[PinholeCamera],
     max_memory : int, optional
         Bytes the rendering may take, estimated first (:func:`render_memory`);
         default the machine's memory.
+    progress_name : str, default "rendering images"
+        Name of the :mod:`tomorecon.core.progress` task that counts the cameras
+        rendered.
 
     Returns
     -------
@@ -315,29 +320,32 @@ def render_images(rig: CameraRig | PinholeCamera | Iterable[PinholeCamera],
     pos, inten = particles.positions, particles.intensities
 
     out = []
-    for cam in cams:
-        height, width = cam.shape
-        if particles.n:
-            uv = cam.project(pos)
-        else:
-            uv = np.zeros((0, 2))
-        with np.errstate(invalid="ignore"):
-            visible = (np.isfinite(uv).all(axis=1)
-                       & (uv[:, 0] >= -0.5) & (uv[:, 0] < width - 0.5)
-                       & (uv[:, 1] >= -0.5) & (uv[:, 1] < height - 0.5))
-        signal = _render_signal(uv, inten, (height, width), sigma)
-        value = signal + background
-        if shot_noise:
-            value = gen.poisson(value * gain) / gain
-        if read_noise > 0:
-            value = value + gen.normal(0.0, read_noise, size=value.shape)
-        image = np.clip(np.rint(value), 0, clip_max).astype(dtype)
-        n_visible = int(np.count_nonzero(visible))
-        ppp = n_visible / cam.n_pixels
-        visible.flags.writeable = False
-        out.append(RenderedImage(
-            image=image, signal=signal, camera_name=cam.name, n_visible=n_visible,
-            visible=visible, ppp=ppp, source_density=ppp * math.pi * diameter_px**2 / 4.0,
-            diameter_px=diameter_px, bit_depth=bit_depth, full_scale=clip_max,
-            saturated_fraction=float(np.count_nonzero(image == clip_max) / image.size)))
+    with progress.task(progress_name, total=len(cams), unit="camera") as task:
+        for cam in cams:
+            height, width = cam.shape
+            if particles.n:
+                uv = cam.project(pos)
+            else:
+                uv = np.zeros((0, 2))
+            with np.errstate(invalid="ignore"):
+                visible = (np.isfinite(uv).all(axis=1)
+                           & (uv[:, 0] >= -0.5) & (uv[:, 0] < width - 0.5)
+                           & (uv[:, 1] >= -0.5) & (uv[:, 1] < height - 0.5))
+            signal = _render_signal(uv, inten, (height, width), sigma)
+            value = signal + background
+            if shot_noise:
+                value = gen.poisson(value * gain) / gain
+            if read_noise > 0:
+                value = value + gen.normal(0.0, read_noise, size=value.shape)
+            image = np.clip(np.rint(value), 0, clip_max).astype(dtype)
+            del value
+            n_visible = int(np.count_nonzero(visible))
+            ppp = n_visible / cam.n_pixels
+            visible.flags.writeable = False
+            out.append(RenderedImage(
+                image=image, signal=signal, camera_name=cam.name, n_visible=n_visible,
+                visible=visible, ppp=ppp, source_density=ppp * math.pi * diameter_px**2 / 4.0,
+                diameter_px=diameter_px, bit_depth=bit_depth, full_scale=clip_max,
+                saturated_fraction=float(np.count_nonzero(image == clip_max) / image.size)))
+            task.advance()
     return out
