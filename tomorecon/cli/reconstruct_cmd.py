@@ -21,7 +21,7 @@ from tomorecon.io.output_set import MANIFEST
 from tomorecon.solvers import METHODS
 
 #: The choices of ``--projector``; ``auto`` is the default.
-PROJECTORS = ("stored", "onthefly", "auto")
+PROJECTORS = ("stored", "onthefly", "auto", "full")
 #: The output set of ``reconstruct -o``: its manifest's format is ``tomorecon.reconstruct``.
 KIND = "reconstruct"
 #: Options of the camera form only: their dest, how the user names them, why.
@@ -89,7 +89,9 @@ def add_reconstruct_command(sub: argparse._SubParsersAction, **common) -> None:
     p.add_argument("--projector", choices=PROJECTORS, default=None,
                    help="--case only: the reduced system's weights stored as a matrix "
                         "(stored), computed from the footprints in every sweep (onthefly), or "
-                        "stored when they fit in the memory limit (auto, the default)")
+                        "stored when they fit in the memory limit (auto, the default); full "
+                        "builds the whole weight matrix first and reduces it (the reference "
+                        "path, for comparisons; it also gives the seeding verdict)")
     p.add_argument("--threads", type=pos_int, default=None, metavar="N",
                    help="--case only: threads of the compiled kernels (default: every "
                         "available core)")

@@ -143,6 +143,22 @@ def _sight_lines_hit(cam, mesh) -> np.ndarray:
     return out
 
 
+def _shell(shape: tuple[int, int, int]) -> np.ndarray:
+    """Flat indices of the grid's outer shell of voxels (its six faces), ascending."""
+    nx, ny, nz = shape
+    ix, iy, iz = np.arange(nx), np.arange(ny), np.arange(nz)
+    parts = []
+    for a in sorted({0, nx - 1}):  # the two x faces, whole
+        parts.append(((a * ny + iy[:, None]) * nz + iz[None, :]).ravel())
+    inner_x = ix[1:-1]
+    for b in sorted({0, ny - 1}):  # the y faces between them
+        parts.append(((inner_x[:, None] * ny + b) * nz + iz[None, :]).ravel())
+    inner_y = iy[1:-1]
+    for c in sorted({0, nz - 1}):  # the z faces between those
+        parts.append(((inner_x[:, None] * ny + inner_y[None, :]) * nz + c).ravel())
+    return np.unique(np.concatenate(parts)).astype(np.int64)
+
+
 def active_set_memory(rig: CameraRig, grid: VoxelGrid, slab_voxels: int = SLAB_VOXELS) -> float:
     """Peak memory, bytes, of :func:`find_active_set` before its output: images and slabs.
 
@@ -158,8 +174,9 @@ def active_set_memory(rig: CameraRig, grid: VoxelGrid, slab_voxels: int = SLAB_V
     per_camera_pad = float(h * w)
     n_pix = float(sum(cam.n_pixels for cam in rig))
     slab = float(min(grid.n_voxels, slab_voxels))
-    return (len(rig) * per_camera_pad * 4 * (2 + n_parts) + n_pix * (8 + 8 + 3 + 4)
-            + (1 << 18) * 200.0 + slab * (1 + 1 + 8))
+    sight_chunk = float(min(1 << 18, max(cam.n_pixels for cam in rig)))
+    return (len(rig) * per_camera_pad * (4 * (3 + n_parts) + 1) + n_pix * (8 + 8 + 3 + 4)
+            + sight_chunk * 160.0 + slab * (1 + 1 + 8))
 
 
 def find_active_set(rig: CameraRig, grid: VoxelGrid, images, zero_threshold: float, *,
@@ -236,6 +253,22 @@ def find_active_set(rig: CameraRig, grid: VoxelGrid, images, zero_threshold: flo
     planes = max(1, slab_voxels // plane)
     origin = np.asarray(grid.origin, dtype=np.float64)
     shape = np.array(grid.shape, dtype=np.int64)
+    culled = grid.region is None
+    if culled:
+        # the box's outer shell first: its footprints cover the image of the box, so
+        # the pass below counts other footprints only where they might reach further
+        half = np.zeros((K.N_PARTS, n_cam, 2))
+        K.mark_rects(params, sizes, origin, float(grid.voxel_size), shape, _shell(grid.shape),
+                     kind, used, half)
+        reach = 1.25 * half.max(axis=0) + 0.25
+        covered = np.cumsum(np.cumsum(used.sum(axis=0, dtype=np.int64), axis=1), axis=2) > 0
+        uncovered_int = np.empty_like(zero_int)
+        zero_mask = np.zeros((n_cam, hmax, wmax), np.uint8)
+        for c, cam in enumerate(rig):
+            un = ~covered[c, :cam.height, :cam.width]
+            uncovered_int[c] = _padded_integral(un, hmax, wmax)
+            zero_mask[c, :cam.height, :cam.width] = ~lit_masks[c] & hits[c]
+        del covered
     parts, n_region, n_active = [], 0, 0
     with progress.task("active set", total=nx, unit="plane") as bar:
         for ix0 in range(0, nx, planes):
@@ -250,8 +283,13 @@ def find_active_set(rig: CameraRig, grid: VoxelGrid, images, zero_threshold: flo
                 region = np.zeros(1, np.uint8)
                 n_region += n_slab
             active = np.empty(n_slab, np.uint8)
-            K.active_pass(params, sizes, origin, float(grid.voxel_size), shape, ix0, ix1,
-                          zero_int, lit_int, kind, region, use_region, active, used)
+            if culled:
+                K.active_pass_culled(params, sizes, origin, float(grid.voxel_size), shape,
+                                     ix0, ix1, zero_mask, zero_int, lit_int, uncovered_int,
+                                     reach, kind, active, used)
+            else:
+                K.active_pass(params, sizes, origin, float(grid.voxel_size), shape, ix0, ix1,
+                              zero_int, lit_int, kind, region, use_region, active, used)
             found = np.flatnonzero(active).astype(np.int64) + ix0 * plane
             n_active += found.size
             check_memory(8.0 * n_active + active_set_memory(rig, grid, slab_voxels),

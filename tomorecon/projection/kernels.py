@@ -199,6 +199,123 @@ def active_pass(cams, sizes, origin, s, shape, ix0, ix1, zero_int, lit_int, kind
 
 
 @_pjit
+def mark_rects(cams, sizes, origin, s, shape, flat, kind, used, half_max):
+    """Count the footprint rectangles of the voxels ``flat`` into ``used[p]`` (difference
+    images, one per part) and the widest half-footprint per camera and axis into
+    ``half_max[p, c, axis]``: the grid's outer shell, whose footprints cover the
+    image of the whole box."""
+    ny, nz = shape[1], shape[2]
+    n = flat.shape[0]
+    n_cam = cams.shape[0]
+    for part in nb.prange(N_PARTS):
+        for j in range(part * n // N_PARTS, (part + 1) * n // N_PARTS):
+            f = flat[j]
+            ix = f // (ny * nz)
+            rest = f - ix * ny * nz
+            iy = rest // nz
+            iz = rest - iy * nz
+            X = origin[0] + (ix + 0.5) * s
+            Y = origin[1] + (iy + 0.5) * s
+            Z = origin[2] + (iz + 0.5) * s
+            for c in range(n_cam):
+                u, v, su, sv = _footprint(cams[c], X, Y, Z, s)
+                if not (math.isfinite(u) and math.isfinite(v)
+                        and math.isfinite(su) and math.isfinite(sv)):
+                    continue
+                half_max[part, c, 0] = max(half_max[part, c, 0], _half_width(su, kind))
+                half_max[part, c, 1] = max(half_max[part, c, 1], _half_width(sv, kind))
+                u0, u1, seen_u = _pixel_range(u, su, kind, sizes[c, 0])
+                v0, v1, seen_v = _pixel_range(v, sv, kind, sizes[c, 1])
+                if not (seen_u and seen_v):
+                    continue
+                used[part, c, v0, u0] += 1
+                used[part, c, v0, u1 + 1] -= 1
+                used[part, c, v1 + 1, u0] -= 1
+                used[part, c, v1 + 1, u1 + 1] += 1
+
+
+@_pjit
+def active_pass_culled(cams, sizes, origin, s, shape, ix0, ix1, zero_mask, zero_int, lit_int,
+                       uncovered_int, reach, kind, active, used):
+    """:func:`active_pass` for a box region, culled: the same answer, most voxels cheaper.
+
+    Every voxel's centre is projected into every camera first (one
+    projection each, not seven). A voxel whose centre pixel measured zero is
+    empty (that pixel lies in its footprint); only the others get their full
+    footprints and the integral-image tests. Footprint rectangles are counted
+    into ``used`` only where they can reach a pixel that the outer shell's
+    footprints (:func:`mark_rects`, counted before) do not: where the box
+    ``centre +- reach[c]`` (``reach`` bounds every half-footprint plus half a
+    pixel) meets a pixel of ``uncovered_int`` (the integral image of the
+    pixels no shell footprint reaches).
+    """
+    ny, nz = shape[1], shape[2]
+    n_lines = (ix1 - ix0) * ny
+    n_cam = cams.shape[0]
+    for part in nb.prange(N_PARTS):
+        start = part * n_lines // N_PARTS
+        stop = (part + 1) * n_lines // N_PARTS
+        for line in range(start, stop):
+            ix = ix0 + line // ny
+            iy = line % ny
+            X = origin[0] + (ix + 0.5) * s
+            Y = origin[1] + (iy + 0.5) * s
+            for iz in range(nz):
+                k = line * nz + iz
+                Z = origin[2] + (iz + 0.5) * s
+                candidate = True
+                edge = 0
+                for c in range(n_cam):
+                    u, v = _project(cams[c], X, Y, Z)
+                    if not (math.isfinite(u) and math.isfinite(v)):
+                        edge |= 1 << c  # no cheap answer: the full footprint decides
+                        continue
+                    w, h = sizes[c, 0], sizes[c, 1]
+                    ru = math.floor(u + 0.5)
+                    rv = math.floor(v + 0.5)
+                    if candidate and 0 <= ru < w and 0 <= rv < h and zero_mask[c, rv, ru]:
+                        candidate = False
+                    bu0 = math.floor(u - reach[c, 0] + 0.5)
+                    bu1 = math.ceil(u + reach[c, 0] - 0.5)
+                    bv0 = math.floor(v - reach[c, 1] + 0.5)
+                    bv1 = math.ceil(v + reach[c, 1] - 0.5)
+                    if bu1 < 0 or bv1 < 0 or bu0 > w - 1 or bv0 > h - 1:
+                        continue
+                    bu0 = int(max(bu0, 0.0))
+                    bv0 = int(max(bv0, 0.0))
+                    bu1 = int(min(bu1, w - 1.0))
+                    bv1 = int(min(bv1, h - 1.0))
+                    if _rect_sum(uncovered_int, c, bv0, bv1, bu0, bu1) > 0:
+                        edge |= 1 << c
+                if not candidate and edge == 0:
+                    active[k] = 0
+                    continue
+                zero = not candidate
+                lit = False
+                for c in range(n_cam):
+                    if zero and not (edge >> c) & 1:
+                        continue
+                    u, v, su, sv = _footprint(cams[c], X, Y, Z, s)
+                    if not (math.isfinite(u) and math.isfinite(v)
+                            and math.isfinite(su) and math.isfinite(sv)):
+                        continue
+                    u0, u1, seen_u = _pixel_range(u, su, kind, sizes[c, 0])
+                    v0, v1, seen_v = _pixel_range(v, sv, kind, sizes[c, 1])
+                    if not (seen_u and seen_v):
+                        continue
+                    if (edge >> c) & 1:
+                        used[part, c, v0, u0] += 1
+                        used[part, c, v0, u1 + 1] -= 1
+                        used[part, c, v1 + 1, u0] -= 1
+                        used[part, c, v1 + 1, u1 + 1] += 1
+                    if not zero and _rect_sum(zero_int, c, v0, v1, u0, u1) > 0:
+                        zero = True
+                    if not lit and _rect_sum(lit_int, c, v0, v1, u0, u1) > 0:
+                        lit = True
+                active[k] = 1 if (lit and not zero) else 0
+
+
+@_pjit
 def footprint_table(cams, sizes, origin, s, shape, flat, uv, spread):
     """Centres ``uv`` and spreads ``spread`` (n, C, 2) float32 of the voxels ``flat``.
 
