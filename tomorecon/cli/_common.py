@@ -5,7 +5,6 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import sys
 
 from tomorecon.core.memory import MAX_LIST_VALUES, check_count, parse_memory
 from tomorecon.geometry import GEOMETRY_NAMES
@@ -135,12 +134,6 @@ def memory_limit(args: argparse.Namespace) -> int | None:
     """The ``--max-memory`` limit in bytes, or None for the machine's memory."""
     text = getattr(args, "max_memory", None)
     return None if text is None else parse_memory(text, "--max-memory")
-
-
-def progress_line(message: str) -> None:
-    """Progress on stderr, only for a person watching a terminal."""
-    if sys.stderr.isatty():
-        print(message, file=sys.stderr, flush=True)
 
 
 def _finite_or_none(value: object) -> object:

@@ -29,18 +29,13 @@ def add_demo_command(sub: argparse._SubParsersAction, **common) -> None:
     p.set_defaults(func=run_demo_cmd)
 
 
-def _say(message: str) -> None:
-    """Progress, on stderr and only for a person watching a terminal."""
-    if sys.stderr.isatty():
-        print(message, file=sys.stderr, flush=True)
-
-
 def _note(message: str) -> None:
     """Something the user should know even in a log: always on stderr."""
     print(message, file=sys.stderr, flush=True)
 
 
 def run_demo_cmd(args: argparse.Namespace) -> int:
+    from tomorecon.core.progress import task
     from tomorecon.io.output_set import check_target
     from tomorecon.pipeline.demo import run_demo
     from tomorecon.report.demo import write_demo
@@ -48,9 +43,9 @@ def run_demo_cmd(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
     check_target(args.out, "demo", overwrite=args.overwrite, option="argument -o/--out",
                  overwrite_option="--overwrite")  # before the run, not after it
-    result = run_demo(_say, quick=args.quick)
-    _say("[5/5] figures, 3D scenes and the report")
-    files = write_demo(result, args.out, overwrite=args.overwrite, say=_note, started=t0)
+    result = run_demo(quick=args.quick)  # its steps are progress tasks (cli.progress)
+    with task("demo 5/5: figures, 3D scenes and the report"):
+        files = write_demo(result, args.out, overwrite=args.overwrite, say=_note, started=t0)
     smart = result.camera["smart"]
     print(f"demo: {result.experiment.particles[0].n} particles, SMART Q = {smart.quality:.3f} "
           f"({smart.match.n_ghosts} ghosts, {smart.match.n_missed} missed); cube4 "

@@ -23,6 +23,7 @@ from tomorecon.cli.demo_cmd import add_demo_command
 from tomorecon.cli.geometry_cmd import add_geometry_command
 from tomorecon.cli.phase_cmds import add_phase_commands
 from tomorecon.cli.piv_cmd import add_piv_command
+from tomorecon.cli.progress import cli_progress
 from tomorecon.cli.reconstruct_cmd import add_reconstruct_command
 from tomorecon.cli.render_cmd import add_render_command
 from tomorecon.cli.synth_cmd import add_synth_command
@@ -71,12 +72,16 @@ def main(argv: Sequence[str] | None = None) -> int:
     succeed), returned by the command itself with a line saying how to retry.
     1: anything else, which is a bug in tomorecon: a line saying so, then the
     traceback. 130: interrupted.
+
+    The progress of long steps is drawn on stderr only when it is a terminal and
+    the command has no ``--json`` (:func:`tomorecon.cli.progress.cli_progress`).
     """
     parser = build_parser()
     args = None
     try:
         args = parser.parse_args(argv)
-        return int(args.func(args))
+        with cli_progress(args):  # a live display on a terminal, nothing in a log or --json
+            return int(args.func(args))
     except (UsageError, TomoreconError, OSError) as exc:
         message = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
         if isinstance(exc, TomoreconError) and args is not None:

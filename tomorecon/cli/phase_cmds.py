@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import argparse
 import sys
-import time
 
 from tomorecon.cli._common import (
     UsageError,
@@ -37,38 +36,6 @@ def parse_rho(text: str) -> tuple[float, ...]:
     except ValueError:
         raise UsageError(f"argument --rho: START:STOP:STEP or a list of numbers, got {text!r}") \
             from None
-
-
-class ProgressBar:
-    """Instances done and the estimated time left, on stderr."""
-
-    def __init__(self, enabled: bool):
-        self.enabled = enabled
-        self.last = 0.0
-        self.open = False
-
-    def __call__(self, done: int, total: int, eta: float | None) -> None:
-        if not self.enabled:
-            return
-        now = time.perf_counter()
-        if done < total and now - self.last < 0.2:
-            return
-        self.last = now
-        width = 30
-        filled = int(width * done / max(total, 1))
-        left = "" if eta is None else f", {eta:,.0f} s left"
-        bar = "#" * filled + "-" * (width - filled)
-        print(f"\r[{bar}] {done}/{total} instances{left}   ", end="", file=sys.stderr,
-              flush=True)
-        self.open = done < total
-        if done >= total:
-            print(file=sys.stderr)
-
-    def finish(self) -> None:
-        """End a bar left short of its total (failed or interrupted instances)."""
-        if self.open:
-            print(file=sys.stderr)
-            self.open = False
 
 
 def add_phase_commands(sub: argparse._SubParsersAction, **common) -> None:
@@ -181,11 +148,9 @@ def run_phase_cmd(args: argparse.Namespace) -> int:
     if args.workers is not None and args.workers < 1:
         raise UsageError("argument --workers: must be >= 1")
     check_sweep_memory(spec, args.scheduler, args.workers, memory_limit(args))  # no store yet
-    bar = ProgressBar(sys.stderr.isatty())
-    with PhaseStore(args.store, label="argument --store") as store:
+    with PhaseStore(args.store, label="argument --store") as store:  # progress: a task
         report = run_phase(spec, store, scheduler=args.scheduler, n_workers=args.workers,
-                           progress=bar, max_memory=memory_limit(args))
-    bar.finish()
+                           max_memory=memory_limit(args))
     state = "interrupted" if report.interrupted else "incomplete" if report.errors else "done"
     print(f"{state}: {report.skipped + report.computed}/{report.total} instances in "
           f"{args.store} ({report.skipped} already stored, {report.computed} computed in "
@@ -255,8 +220,7 @@ def run_compare(args: argparse.Namespace) -> int:
                           n_layers=args.layers, max_memory=limit)
     if args.perturbed:
         geom = geom.perturbed_copy(np.random.default_rng(args.seed), max_memory=limit)
-    rows = compare_methods(geom, particles, methods, args.trials, seed=args.seed,
-                           progress=ProgressBar(sys.stderr.isatty()))
+    rows = compare_methods(geom, particles, methods, args.trials, seed=args.seed)
     kind = "perturbed" if args.perturbed else "plain"
     title = f"{geom.name} d={geom.d}, {geom.n_cameras} cameras, {kind}, {args.trials} trials"
     files = write_comparison(rows, args.out, title, overwrite=args.overwrite)

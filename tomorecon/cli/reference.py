@@ -25,6 +25,14 @@ def render_reference(width: int = 88) -> str:
         "reconstruction did not succeed), saying how to retry; 1 an internal error (a bug), "
         "with its traceback; 130 interrupted.",
         "",
+        "Progress: on a terminal, long steps (a phase sweep, the demo's steps, Monte-Carlo "
+        "trials, a comparison's instances) are drawn live on stderr, one row each with a bar "
+        "(a spinner when the amount is unknown), done/total, the time elapsed and the "
+        "estimated time left; the rows vanish as steps end, and an outermost step that took "
+        "a second or more leaves one line with its count and duration. Off a terminal (a "
+        "log, a pipe) and with --json nothing is drawn, so stdout and stderr hold only "
+        "results and messages.",
+        "",
         "## tomorecon",
         "",
         "```",

@@ -17,9 +17,9 @@ from tomorecon.cli._common import (
     parse_d_list,
     parse_int,
     pos_int,
-    progress_line,
 )
 from tomorecon.core.memory import MAX_TRIALS, check_count
+from tomorecon.core.progress import task
 from tomorecon.geometry import build_geometry, check_geometry_memory
 from tomorecon.io.writers import atomic_path
 from tomorecon.theory import THRESHOLD_NAMES, CriticalSparsities, critical_sparsities
@@ -156,9 +156,10 @@ def run_thresholds(args: argparse.Namespace) -> int:
         raise UsageError(f"argument --plot: must name a .png file, got {args.plot!r}")
     limit = _check_sizes(args, max(ds))
     results = []
-    for i, d in enumerate(ds):
-        progress_line(f"[{i + 1}/{len(ds)}] {args.name} d={d}")
-        results.append(_compute(args, d, limit))
+    with task(f"thresholds of {args.name}", len(ds), "d") as t:
+        for d in ds:
+            results.append(_compute(args, d, limit))
+            t.advance()
     if args.plot is not None:
         from tomorecon.viz.figures import plot_critical_curves
 

@@ -8,6 +8,10 @@ cameras at the same kind of seeding on either side of the transition: LP (with
 the uniqueness certificate), l1, MART and SMART, the closed-form thresholds
 and the seeding advice. :mod:`tomorecon.report.demo` draws its pictures and turns it into
 ``report.html`` and ``report.md``.
+
+Each step is a task of :mod:`tomorecon.core.progress` named ``demo N/5: ...`` (the
+fifth, the report, is the command's), with the tasks of the library calls it makes
+nested inside.
 """
 
 from __future__ import annotations
@@ -19,6 +23,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from tomorecon.core.display import CompactRepr, short_value
+from tomorecon.core.progress import task as progress_task
 from tomorecon.solvers.config import ReconstructionConfig
 from tomorecon.synthesis.case import (
     CaseConfig,
@@ -76,7 +81,12 @@ class DemoResult(CompactRepr):
 
 
 def run_demo(progress: Callable[[str], None] | None = None, quick: bool = False) -> DemoResult:
-    """Run the tour. ``quick`` shrinks it (for tests of the report machinery)."""
+    """Run the tour. ``quick`` shrinks it (for tests of the report machinery).
+
+    Its four steps are tasks of :mod:`tomorecon.core.progress`, ``demo 1/5: ...``
+    to ``demo 4/5: ...``; ``progress(message)``, if given, is also called with a
+    line on each step as it starts.
+    """
     from dataclasses import replace
 
     from tomorecon.geometry import cube4
@@ -98,16 +108,21 @@ def run_demo(progress: Callable[[str], None] | None = None, quick: bool = False)
         case = replace(case, rig=replace(case.rig, image_size=(40, 40)),
                        volume=replace(case.volume, size=(3.6, 3.6, 0.9)))
     say(f"[1/5] synthesising {case.name}: seeding, flow, rendering 4 camera images")
-    exp = run_case(case)
+    with progress_task(f"demo 1/5: synthesising the {case.name} case"):
+        exp = run_case(case)
     res = DemoResult(case, exp)
     say(f"[2/5] camera reconstruction: weight matrix, reduction, SMART, MART, l1 "
         f"({exp.particles[0].n} particles)")
     system = None
-    for method, opts in (("smart", {}), ("mart", {"n_sweeps": 10}),
-                         ("l1", {"max_iter": 100 if quick else 300})):
-        res.camera[method] = reconstruct_case(case, method, experiment=exp, system=system,
-                                              thresholds=(method == "smart"), **opts)
-        system = res.camera[method].system
+    camera_methods = (("smart", {}), ("mart", {"n_sweeps": 10}),
+                      ("l1", {"max_iter": 100 if quick else 300}))
+    with progress_task(f"demo 2/5: camera reconstruction, {exp.particles[0].n} particles",
+                       len(camera_methods), "method") as step:
+        for method, opts in camera_methods:
+            res.camera[method] = reconstruct_case(case, method, experiment=exp, system=system,
+                                                  thresholds=(method == "smart"), **opts)
+            system = res.camera[method].system
+            step.advance()
     res.camera_thresholds = res.camera["smart"].seeding
     d = 10 if quick else 20
     res.lattice_d = d
@@ -122,23 +137,28 @@ def run_demo(progress: Callable[[str], None] | None = None, quick: bool = False)
     say(f"[3/5] cube4 d={d}: LP with the uniqueness certificate, l1, MART, SMART at "
         f"k = {k_low} (below ~k_delta) and k = {k_high} (above k_crit)")
     rng = np.random.default_rng(case.seed)
-    for label, k in (("below", k_low), ("above", k_high)):
-        inst = make_lattice_instance(geom, k, rng)
-        for method, opts in (("lp", {}), ("l1", {}), ("mart", {"n_sweeps": 500}),
-                             ("smart", {"n_sweeps": 2000})):
-            tol = 1e-6 if method in ("lp", "l1") else 1e-2
-            res.lattice[(label, method)] = reconstruct_instance(
-                inst, method, certify=(method == "lp"), exact_tol=tol, **opts)
+    lattice_methods = (("lp", {}), ("l1", {}), ("mart", {"n_sweeps": 500}),
+                       ("smart", {"n_sweeps": 2000}))
+    with progress_task(f"demo 3/5: cube4 d={d} at k = {k_low} and {k_high}",
+                       2 * len(lattice_methods), "solve") as step:
+        for label, k in (("below", k_low), ("above", k_high)):
+            inst = make_lattice_instance(geom, k, rng)
+            for method, opts in lattice_methods:
+                tol = 1e-6 if method in ("lp", "l1") else 1e-2
+                res.lattice[(label, method)] = reconstruct_instance(
+                    inst, method, certify=(method == "lp"), exact_tol=tol, **opts)
+                step.advance()
     say("[4/5] thresholds, expected reduced sizes and Monte Carlo")
     rows = [ComparisonRow(method, res.lattice_k[0 if label == "below" else 1], 1,
                           float(rep.exact), rep.quality, float(rep.n_ghosts),
                           float(rep.n_missed), rep.result.seconds)
             for (label, method), rep in res.lattice.items()]
     res.comparison = sorted(rows, key=lambda r: (r.method, r.particles))
-    res.threshold_curves = [critical_sparsities(cube4(dd)) for dd in range(10, 45, 5)]
-    res.reduced_model = expected_dims(geom)
-    res.reduced_ks = np.geomspace(5, 20 * geom.n_cells ** (2 / 3), 200)
-    res.reduced_mc = monte_carlo_dims(
-        geom, np.unique(np.geomspace(10, 5 * d**2, 10).astype(int)), 20, rng=0)
+    with progress_task("demo 4/5: thresholds and Monte Carlo"):
+        res.threshold_curves = [critical_sparsities(cube4(dd)) for dd in range(10, 45, 5)]
+        res.reduced_model = expected_dims(geom)
+        res.reduced_ks = np.geomspace(5, 20 * geom.n_cells ** (2 / 3), 200)
+        res.reduced_mc = monte_carlo_dims(
+            geom, np.unique(np.geomspace(10, 5 * d**2, 10).astype(int)), 20, rng=0)
     res.seconds = time.perf_counter() - t0
     return res

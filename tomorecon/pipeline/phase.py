@@ -14,6 +14,10 @@ method the maximal error and whether recovery was exact.
 Results go into SQLite, one row per instance, committed as each arrives; a
 re-run of the same sweep skips the rows already stored, so an interrupted sweep
 (Ctrl-C, a killed worker, a killed process) loses nothing it had stored.
+
+Both runners report a ``"phase sweep"`` task (:mod:`tomorecon.core.progress`) in
+instances: it starts at the instances already stored and advances per stored
+row, so a progress display estimates the time left from this run's rate.
 """
 
 from __future__ import annotations
@@ -32,6 +36,7 @@ from tomorecon.core.checks import check_int
 from tomorecon.core.display import CompactRepr, short_value
 from tomorecon.core.errors import TomoreconError
 from tomorecon.core.memory import MAX_SWEEP_INSTANCES
+from tomorecon.core.progress import task as progress_task
 from tomorecon.core.protocols import ResultStore
 
 MATRIX_KEY = 1_000_003
@@ -364,7 +369,9 @@ def run_phase(spec: PhaseSpec, store: ResultStore, *, scheduler: str | None = No
         Address of an existing Dask scheduler; by default a local cluster with
         one single-threaded worker process per core (or ``n_workers``).
     progress : callable, optional
-        ``progress(done, total, eta_seconds)`` after every stored row.
+        ``progress(done, total, eta_seconds)`` after every stored row (kept for
+        callers of old; the ``"phase sweep"`` task reports the same to the
+        listener of :mod:`tomorecon.core.progress`, which estimates the time left).
 
     Raises
     ------
@@ -372,8 +379,6 @@ def run_phase(spec: PhaseSpec, store: ResultStore, *, scheduler: str | None = No
         If the sweep is not valid (:func:`check_sweep`) or the store holds
         another sweep; checked before the store is bound and Dask starts.
     """
-    from dask.distributed import Client, LocalCluster, as_completed
-
     t0 = time.perf_counter()
     check_sweep(spec)
     check_sweep_memory(spec, scheduler, n_workers, max_memory)
@@ -389,6 +394,20 @@ def run_phase(spec: PhaseSpec, store: ResultStore, *, scheduler: str | None = No
     if not todo:
         report.seconds = time.perf_counter() - t0
         return report
+    sweep = progress_task("phase sweep", total, "instance")
+    sweep.done = skipped  # starts at the stored rows: the time left follows this run's rate
+    with sweep:
+        _run_on_dask(todo, db, report, sweep, scheduler, n_workers, progress)
+    report.seconds = time.perf_counter() - t0
+    return report
+
+
+def _run_on_dask(todo: list[InstanceTask], db: ResultStore, report: SweepReport, sweep,
+                 scheduler: str | None, n_workers: int | None, progress) -> None:
+    """Compute ``todo`` on Dask into ``db``, counting in ``report`` and ``sweep``."""
+    from dask.distributed import Client, LocalCluster, as_completed
+
+    skipped, total = report.skipped, report.total
     cluster = None
     try:
         if scheduler is None:
@@ -414,6 +433,7 @@ def run_phase(spec: PhaseSpec, store: ResultStore, *, scheduler: str | None = No
                     continue
                 db.add(row)
                 report.computed += 1
+                sweep.advance()
                 if progress is not None:
                     rate = report.computed / max(time.perf_counter() - started, 1e-9)
                     left = len(todo) - report.computed
@@ -425,8 +445,6 @@ def run_phase(spec: PhaseSpec, store: ResultStore, *, scheduler: str | None = No
     finally:
         if cluster is not None:
             cluster.close()
-    report.seconds = time.perf_counter() - t0
-    return report
 
 
 def _describe(task: InstanceTask) -> str:
@@ -444,11 +462,15 @@ def run_phase_serial(spec: PhaseSpec, store: ResultStore) -> SweepReport:
     db.bind(spec.to_json())
     done = db.done()
     report = SweepReport(len(spec.instances()), len(done), 0, 0.0)
-    for key in spec.instances():
-        if key in done:
-            continue
-        db.add(run_instance(InstanceTask(spec, *key)))
-        report.computed += 1
+    sweep = progress_task("phase sweep", report.total, "instance")
+    sweep.done = report.skipped
+    with sweep:
+        for key in spec.instances():
+            if key in done:
+                continue
+            db.add(run_instance(InstanceTask(spec, *key)))
+            report.computed += 1
+            sweep.advance()
     report.seconds = time.perf_counter() - t0
     return report
 

@@ -170,10 +170,19 @@ def write_report(result, out_dir: str | Path, figures: dict[str, tuple[str, Path
     heading("2. Reconstruction from the camera images")
     smart = result.camera["smart"]
     info = smart.to_dict()
-    para(f"Weight matrix {info['n_rays']:,} pixels x {info['n_cells']:,} voxels with "
-         f"{info['nnz']:,} nonzeros, built in {info['weight_seconds']:.2f} s; pixels at or "
-         f"below {info['zero_threshold']:g} counts above background are zero measurements, "
-         f"which shrink the system to {info['m_red']:,} x {info['n_red']:,}.")
+    if info.get("nnz") is not None:  # the full weight matrix was built, then reduced
+        para(f"Weight matrix {info['n_rays']:,} pixels x {info['n_cells']:,} voxels with "
+             f"{info['nnz']:,} nonzeros, built in {info['weight_seconds']:.2f} s; pixels at "
+             f"or below {info['zero_threshold']:g} counts above background are zero "
+             f"measurements, which shrink the system to {info['m_red']:,} x "
+             f"{info['n_red']:,}.")
+    else:  # the reduced system straight from the images
+        para(f"Pixels at or below {info['zero_threshold']:g} counts above background are "
+             f"zero measurements: they prove empty every voxel whose footprint reaches them, "
+             f"so the system of {info['n_rays']:,} pixels x {info['n_cells']:,} voxels "
+             f"shrinks to {info['m_red']:,} x {info['n_red']:,} before any matrix is built, "
+             f"and only its {info['nnz_reduced']:,} weights are computed "
+             f"({info['weight_seconds']:.2f} s).")
     rows = []
     for method, rec in result.camera.items():
         d = rec.to_dict()

@@ -20,6 +20,7 @@ from tomorecon.core.checks import RNGLike, as_generator, as_nonneg_sparse, check
 from tomorecon.core.display import CompactRepr, short_value
 from tomorecon.core.errors import TomoreconError
 from tomorecon.core.memory import MAX_TRIALS, check_count, check_memory, format_count
+from tomorecon.core.progress import task as progress_task
 from tomorecon.core.projector import StoredProjector
 from tomorecon.core.protocols import Projector
 
@@ -133,7 +134,9 @@ def monte_carlo_dims(A: object, k: object, n_trials: int, rng: RNGLike = None,
     tol : float, default 0.0
         Zero-measurement tolerance, as in :func:`reduce_system`.
     progress : callable, optional
-        Called as ``progress(done, total)`` after every particle count.
+        Called as ``progress(done, total)`` after every particle count. The
+        trials are also reported as a ``"Monte Carlo"`` task of
+        :mod:`tomorecon.core.progress`, one unit per trial.
     max_memory : int, optional
         Bytes the trials may take, estimated first (:func:`monte_carlo_memory`);
         default the machine's memory.
@@ -180,12 +183,14 @@ def monte_carlo_dims(A: object, k: object, n_trials: int, rng: RNGLike = None,
     degree = np.diff(A_csc.indptr)
     m_red = np.empty((ks.size, n_trials), dtype=np.int64)
     n_red = np.empty((ks.size, n_trials), dtype=np.int64)
-    for a, kk in enumerate(ks):
-        for t in range(n_trials):
-            cells = gen.integers(n, size=int(kk))
-            m_red[a, t], n_red[a, t] = _trial_counts(A_csr, A_csc, PT, degree, cells, tol)
-        if progress is not None:
-            progress(a + 1, ks.size)
+    with progress_task("Monte Carlo", ks.size * n_trials, "trial") as task:
+        for a, kk in enumerate(ks):
+            for t in range(n_trials):
+                cells = gen.integers(n, size=int(kk))
+                m_red[a, t], n_red[a, t] = _trial_counts(A_csr, A_csc, PT, degree, cells, tol)
+                task.advance()
+            if progress is not None:
+                progress(a + 1, ks.size)
     return MonteCarloDims(ks, m_red, n_red, m, n, tol)
 
 
