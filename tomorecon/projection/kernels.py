@@ -424,6 +424,21 @@ def csc_back_add(indptr, indices, data, y, out):
 # --- products computed from the footprints, matrix-free -------------------------------------
 
 
+#: Footprint widths (pixels per axis) whose axis weights are tabulated once per voxel.
+_MAXW = 64
+
+
+@_jit
+def _tabulate(first, last, center, sd, kind, table):
+    """Axis weights of pixels ``first .. last`` into ``table``; False when it is too short."""
+    n = last - first + 1
+    if n > table.shape[0]:
+        return False
+    for k in range(n):
+        table[k] = _axis_weight(first + k, center, sd, kind)
+    return True
+
+
 @_pjit
 def otf_forward(uv, spread, c, width, height, rowid, kind, x, buffers, out):
     """``out = A_c x`` for camera ``c``'s rows, its weights computed from the footprints."""
@@ -431,17 +446,21 @@ def otf_forward(uv, spread, c, width, height, rowid, kind, x, buffers, out):
     buffers[:] = 0
     for part in nb.prange(N_PARTS):
         buf = buffers[part]
+        wu = np.empty(_MAXW)
         for j in range(part * n // N_PARTS, (part + 1) * n // N_PARTS):
             xj = x[j]
             if xj == 0:
                 continue
             u, v, su, sv, u0, u1, v0, v1 = _ranges(uv, spread, j, c, width, height, kind)
+            tab = _tabulate(u0, u1, u, su, kind, wu)
             for pv in range(v0, v1 + 1):
                 wv = _axis_weight(pv, v, sv, kind)
+                row = pv * width
                 for pu in range(u0, u1 + 1):
-                    r = rowid[pv * width + pu]
+                    r = rowid[row + pu]
                     if r >= 0:
-                        w = np.float32(_axis_weight(pu, u, su, kind) * wv)
+                        a = wu[pu - u0] if tab else _axis_weight(pu, u, su, kind)
+                        w = np.float32(a * wv)
                         buf[r] += w * xj
     m = out.shape[0]
     for i in nb.prange(m):
@@ -454,18 +473,24 @@ def otf_forward(uv, spread, c, width, height, rowid, kind, x, buffers, out):
 @_pjit
 def otf_back_add(uv, spread, c, width, height, rowid, kind, y, out):
     """``out += A_c^T y`` for camera ``c``'s rows, from the footprints."""
-    for j in nb.prange(uv.shape[0]):
-        u, v, su, sv, u0, u1, v0, v1 = _ranges(uv, spread, j, c, width, height, kind)
-        acc = out[j] * 0
-        for pv in range(v0, v1 + 1):
-            wv = _axis_weight(pv, v, sv, kind)
-            for pu in range(u0, u1 + 1):
-                r = rowid[pv * width + pu]
-                if r >= 0:
-                    w = np.float32(_axis_weight(pu, u, su, kind) * wv)
-                    if w != 0:
-                        acc += w * y[r]
-        out[j] += acc
+    n = uv.shape[0]
+    for part in nb.prange(N_PARTS):
+        wu = np.empty(_MAXW)
+        for j in range(part * n // N_PARTS, (part + 1) * n // N_PARTS):
+            u, v, su, sv, u0, u1, v0, v1 = _ranges(uv, spread, j, c, width, height, kind)
+            tab = _tabulate(u0, u1, u, su, kind, wu)
+            acc = out[j] * 0
+            for pv in range(v0, v1 + 1):
+                wv = _axis_weight(pv, v, sv, kind)
+                row = pv * width
+                for pu in range(u0, u1 + 1):
+                    r = rowid[row + pu]
+                    if r >= 0:
+                        a = wu[pu - u0] if tab else _axis_weight(pu, u, su, kind)
+                        w = np.float32(a * wv)
+                        if w != 0:
+                            acc += w * y[r]
+            out[j] += acc
 
 
 @_pjit
