@@ -16,9 +16,24 @@ from contextlib import contextmanager
 
 from tomorecon.core.checks import check_int
 
-__all__ = ["available_cores", "get_threads", "set_threads", "using_threads"]
+__all__ = ["available_cores", "get_threads", "prefer_passive_waiting", "set_threads",
+           "using_threads"]
 
 _THREADS: int | None = None
+
+
+def prefer_passive_waiting() -> None:
+    """Let idle kernel threads sleep instead of spinning (unless the user chose otherwise).
+
+    numba's OpenMP thread pool spins between parallel loops by default. When
+    anything else runs on the machine, a spinning thread takes the core from
+    the one doing the work, and a kernel of a few milliseconds took five to
+    ten times longer on two threads than on one (measured here with one core
+    busy; ``OMP_WAIT_POLICY=PASSIVE`` brought two threads back under one).
+    The kernel modules call this before their first parallel loop; an
+    ``OMP_WAIT_POLICY`` already in the environment is kept.
+    """
+    os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 
 def available_cores() -> int:

@@ -22,8 +22,12 @@ from __future__ import annotations
 
 import math
 
-import numba as nb
-import numpy as np
+from tomorecon.core.threads import prefer_passive_waiting
+
+prefer_passive_waiting()  # before numba starts its thread pool
+
+import numba as nb  # noqa: E402
+import numpy as np  # noqa: E402
 
 #: Fixed number of parts of every parallel accumulation (thread-count independent).
 N_PARTS = 8
