@@ -116,7 +116,8 @@ def test_a_failed_reconstruction_says_so_exits_3_and_writes_nothing(capsys, tmp_
     sweep = tmp_path / "sweep"
     assert main(["piv", "--case", TINY, "-o", str(sweep), "--sweep-ppp", "0.03"]) == 3
     line = failed_line(capsys.readouterr().err)
-    assert "at ppp 0.03, frame 0: smart ended iteration_limit (iteration limit reached)" in line
+    # the solver's message, then what the reduced path adds (rays left unexplained)
+    assert "at ppp 0.03, frame 0: smart ended iteration_limit (iteration limit reached" in line
     assert not sweep.exists() and len(calls) == 4
 
 
