@@ -2,10 +2,11 @@
 
 Kernels take the (reduced) system as a projector and return ``(x, n_iter,
 status, message, history, info)``; the dispatcher in :mod:`tomorecon.solvers.api`
-wraps them. MART and SMART work through the projector's ``forward`` and
-``back`` alone, so a matrix-free projector runs them unchanged; for a stored
-matrix they take faster paths that give the same iterates (gathers instead of
-back projections, the scaled transpose built once).
+wraps them. MART and SMART run their sweeps through
+:func:`tomorecon.solvers._sweep_ops.sweep_ops`: compiled kernels
+(:mod:`tomorecon.core.sparse_kernels`) over a stored matrix, the projector's
+own products when it has them, else its ``forward`` and ``back``; all give the
+same iterates to rounding.
 """
 
 from __future__ import annotations
@@ -18,6 +19,7 @@ from scipy.sparse.linalg import LinearOperator, aslinearoperator
 
 from tomorecon.core.errors import TomoreconError
 from tomorecon.core.protocols import Projector
+from tomorecon.core.threads import using_threads
 from tomorecon.solvers.result import SolveStatus
 
 # --- MART / SMART ------------------------------------------------------------------------
@@ -108,65 +110,15 @@ def _run_sweeps(sweep, project, b: np.ndarray, n_sweeps: int, tol: float | None,
     return it, status, message, history
 
 
-class _Block:
-    """One block of rays of MART with what its update needs, precomputed.
-
-    The update is ``x_j *= exp(mu (A_B^T log(b_B / A_B x))_j)``. When every
-    cell lies on at most one ray of the block (always so for a camera of a
-    lattice geometry, and for the colouring blocks), that is
-    ``x_j *= r_i^(mu w_ij)`` for the one ray i of cell j; with a stored matrix
-    the block then gathers the ratio instead of back-projecting, and with binary
-    weights and ``mu = 1`` needs no power either.
-    """
-
-    def __init__(self, P: Projector, b: np.ndarray, mu: float, dtype: type = np.float64):
-        self.P = P
-        self.b = b.astype(dtype)
-        self.mu = mu
-        self.dtype = dtype
-        m, n = P.shape
-        # the last entry serves the cells no ray of the block crosses
-        self.ratio = np.ones(m + 1, dtype=dtype)
-        self.buf = np.empty(n, dtype=dtype)
-        self.stored = bool(P.has_matrix)
-        self.gather = False
-        if not self.stored:
-            return
-        self.A = sp.csr_array(P.as_matrix()).astype(dtype)
-        counts = np.bincount(self.A.indices, minlength=n)
-        self.gather = bool(counts.max(initial=0) <= 1)
-        if self.gather:
-            self.col_ray = np.full(n, m, dtype=np.intp)
-            ray_of_entry = np.repeat(np.arange(m), np.diff(self.A.indptr))
-            self.col_ray[self.A.indices] = ray_of_entry
-            w = np.zeros(n, dtype=dtype)
-            w[self.A.indices] = self.A.data
-            self.exponent = (mu * w).astype(dtype)
-            self.plain = bool(np.all((w == 1.0) | (counts == 0)) and mu == 1.0)
-        else:
-            self.AT = sp.csr_array(self.A.T)
-
-    def update(self, x: np.ndarray) -> None:
-        proj = self.A @ x if self.stored else self.P.forward(x).astype(self.dtype, copy=False)
-        r = self.ratio
-        r[:-1] = 1.0
-        np.divide(self.b, proj, out=r[:-1], where=proj > 0)
-        if self.gather:
-            f = np.take(r, self.col_ray, out=self.buf)
-            if not self.plain:
-                np.power(f, self.exponent, out=f)
-            np.multiply(x, f, out=x)
-            return
-        with np.errstate(divide="ignore"):
-            logr = np.log(r[:-1])
-        back = self.AT @ logr if self.stored else self.P.back(logr)
-        with np.errstate(invalid="ignore"):  # -inf * 0 where a cell is off the block's rays
-            x *= np.exp(self.mu * back).astype(self.dtype, copy=False)
+def _multiplicative_sweeps(P: Projector, b: np.ndarray, sweep, x: np.ndarray, n_sweeps: int,
+                           tol: float | None, record: bool):
+    """:func:`_run_sweeps` with the residual taken in float64 through ``P``."""
+    return _run_sweeps(sweep, lambda: P.forward(x.astype(np.float64)), b, n_sweeps, tol, record)
 
 
 def mart(P: Projector, b: np.ndarray, *, n_sweeps: int, relaxation: float, start: str,
          blocks: np.ndarray | None, tol: float | None, record: bool,
-         dtype: type = np.float64):
+         dtype: type = np.float64, threads: int | None = None):
     """Multiplicative ART: ``E_j *= (I_i / sum_j w_ij E_j)^(mu w_ij)``.
 
     Rays are processed block by block: within a block no two rays share a cell,
@@ -174,36 +126,70 @@ def mart(P: Projector, b: np.ndarray, *, n_sweeps: int, relaxation: float, start
     camera labels for lattice geometries; by default a greedy colouring, which
     needs a stored matrix.
 
+    Each block B updates ``x_j *= exp(mu (A_B^T log(b_B / A_B x))_j)`` through
+    its :class:`~tomorecon.solvers._sweep_ops.SweepOps`; a stored block whose
+    cells lie on one ray each (a camera of a lattice, a colouring block) does
+    ``x_j *= (b_i / (A_B x)_i)^(mu w_ij)`` in one compiled pass. ``threads``:
+    the count for the compiled kernels (None: as set, see
+    :func:`tomorecon.core.threads.using_threads`); the result does not depend on it.
+
     References
     ----------
     .. [1] G. E. Elsinga, F. Scarano, B. Wieneke, B. W. van Oudheusden,
        "Tomographic particle image velocimetry", Exp. Fluids 41, 933-947 (2006),
        doi:10.1007/s00348-006-0212-z
     """
+    from tomorecon.solvers._sweep_ops import kernel, sweep_ops
+
     if blocks is None:
         if not P.has_matrix:
             raise TomoreconError("blocks: a projector without a stored matrix needs ray blocks "
                                  "(its cameras, or 'rays'); the greedy colouring needs A")
         blocks = greedy_ray_blocks(sp.csr_array(P.as_matrix()))
+    dtype = np.dtype(dtype)
     labels = np.unique(blocks)
-    parts = [_Block(P.restrict(rows=rows), b[rows], relaxation, dtype)
-             for rows in (np.flatnonzero(blocks == lab) for lab in labels)]
-    x = _initial_volume(P, b, start).astype(dtype)
+    with using_threads(threads) as n_threads:
+        parts = []
+        for lab in labels:
+            rows = np.flatnonzero(blocks == lab).astype(np.int64)
+            ops = sweep_ops(P, dtype, rows)
+            bb = np.ascontiguousarray(b[rows], dtype=dtype)
+            step = getattr(ops, "disjoint_step", None) if getattr(ops, "disjoint", False) \
+                else None
+            parts.append((ops, bb, step, np.empty(rows.size, dtype=dtype),
+                          kernel("log_ratio", rows.size)))
+        mu = np.full(P.shape[1], relaxation, dtype=dtype)
+        x = np.ascontiguousarray(_initial_volume(P, b, start), dtype=dtype)
 
-    def sweep() -> None:
-        for part in parts:
-            part.update(x)
+        def sweep() -> None:
+            for ops, bb, step, logr, log_ratio in parts:
+                if step is not None:
+                    step(x, bb, relaxation)
+                    continue
+                fused = getattr(ops, "forward_log_ratio", None)
+                if fused is not None:
+                    fused(x, bb, logr)
+                else:
+                    ops.forward(x, logr)
+                    log_ratio(bb, logr, logr)
+                ops.update(x, logr, mu)
 
-    it, status, message, history = _run_sweeps(sweep, lambda: P.forward(x.astype(np.float64)),
-                                               b, n_sweeps, tol, record)
+        it, status, message, history = _multiplicative_sweeps(P, b, sweep, x, n_sweeps, tol,
+                                                              record)
     return x.astype(np.float64), it, status, message, history, {
         "n_blocks": int(labels.size), "start": start, "relaxation": relaxation,
-        "dtype": np.dtype(dtype).name}
+        "dtype": dtype.name, "threads": n_threads}
 
 
 def smart(P: Projector, b: np.ndarray, *, n_sweeps: int, relaxation: float, start: str,
-          tol: float | None, record: bool, dtype: type = np.float64):
+          tol: float | None, record: bool, dtype: type = np.float64,
+          threads: int | None = None):
     """Simultaneous MART: ``E_j *= prod_i (I_i / (A E)_i)^(mu w_ij / sum_i w_ij)``.
+
+    One sweep is ``x *= exp(mu / colsum * A^T log(b / A x))`` through the
+    projector's :class:`~tomorecon.solvers._sweep_ops.SweepOps` (compiled
+    kernels for a stored matrix); cells no ray sees (colsum 0) stay as they
+    are. ``threads`` as for :func:`mart`.
 
     References
     ----------
@@ -211,37 +197,32 @@ def smart(P: Projector, b: np.ndarray, *, n_sweeps: int, relaxation: float, star
        technique for tomographic particle image velocimetry", Exp. Fluids 47,
        553-568 (2009), doi:10.1007/s00348-009-0728-0
     """
-    colsum = P.back(np.ones(P.shape[0]))
-    scale = np.where(colsum > 0, relaxation / np.where(colsum > 0, colsum, 1.0), 0.0)
-    bd = b.astype(dtype)
-    ratio = np.ones(P.shape[0], dtype=dtype)
-    x = _initial_volume(P, b, start).astype(dtype)
-    if P.has_matrix:
-        A64 = sp.csr_array(P.as_matrix())
-        # fold the per-cell exponent into the back projection: AT_scaled = diag(scale) A^T
-        AT = sp.csr_array(sp.diags_array(scale) @ A64.T).astype(dtype)
-        A = A64.astype(dtype)
-        forward, back = (lambda v: A @ v), (lambda r: AT @ r)
-    else:
-        scale_d = scale.astype(dtype)
-        forward = lambda v: P.forward(v).astype(dtype, copy=False)  # noqa: E731
-        back = lambda r: scale_d * P.back(r).astype(dtype, copy=False)  # noqa: E731
+    from tomorecon.solvers._sweep_ops import kernel, sweep_ops
 
-    def sweep() -> None:
-        proj = forward(x)
-        ratio.fill(1.0)
-        np.divide(bd, proj, out=ratio, where=proj > 0)
-        with np.errstate(divide="ignore"):
-            np.log(ratio, out=ratio)  # b = 0 on a lit ray: -inf, and its cells go to 0
-        with np.errstate(invalid="ignore"):
-            step = back(ratio)
-        np.exp(step, out=step)
-        np.multiply(x, step, out=x)
+    dtype = np.dtype(dtype)
+    with using_threads(threads) as n_threads:
+        ops = sweep_ops(P, dtype)
+        log_ratio = kernel("log_ratio", P.shape[0])
+        colsum = np.asarray(ops.colsum(), dtype=np.float64)
+        scale = np.where(colsum > 0, relaxation / np.where(colsum > 0, colsum, 1.0),
+                         0.0).astype(dtype)
+        bd = np.ascontiguousarray(b, dtype=dtype)
+        logr = np.empty(P.shape[0], dtype=dtype)
+        x = np.ascontiguousarray(_initial_volume(P, b, start), dtype=dtype)
+        fused = getattr(ops, "forward_log_ratio", None)
 
-    it, status, message, history = _run_sweeps(sweep, lambda: P.forward(x.astype(np.float64)),
-                                               b, n_sweeps, tol, record)
+        def sweep() -> None:
+            if fused is not None:
+                fused(x, bd, logr)
+            else:
+                ops.forward(x, logr)
+                log_ratio(bd, logr, logr)  # b = 0 on a lit ray: -inf, its cells go to 0
+            ops.update(x, logr, scale)
+
+        it, status, message, history = _multiplicative_sweeps(P, b, sweep, x, n_sweeps, tol,
+                                                              record)
     return x.astype(np.float64), it, status, message, history, {
-        "start": start, "relaxation": relaxation, "dtype": np.dtype(dtype).name}
+        "start": start, "relaxation": relaxation, "dtype": dtype.name, "threads": n_threads}
 
 
 # --- nonnegative l1-regularised least squares ----------------------------------------------

@@ -20,6 +20,7 @@ from tomorecon.core.checks import (
     check_int,
 )
 from tomorecon.core.errors import TomoreconError
+from tomorecon.core.threads import available_cores
 from tomorecon.projection.matrix import as_projector
 from tomorecon.projection.reduce import ReducedSystem, reduce_system
 from tomorecon.solvers._highs import ALGORITHMS, MAX_TOLERANCE, MIN_TOLERANCE, _pow2_scale
@@ -34,9 +35,9 @@ _OPTIONS = {
     "l1": {"lam": None, "noise_std": None, "max_iter": 5000, "tol": 1e-8, "debias": True,
            "record_history": False},
     "mart": {"n_sweeps": 50, "relaxation": 1.0, "start": "uniform", "blocks": None,
-             "tol": None, "record_history": False, "dtype": "float64"},
+             "tol": None, "record_history": False, "dtype": "float64", "threads": None},
     "smart": {"n_sweeps": 50, "relaxation": 1.0, "start": "uniform", "tol": None,
-              "record_history": False, "dtype": "float64"},
+              "record_history": False, "dtype": "float64", "threads": None},
 }
 
 
@@ -109,6 +110,9 @@ def _validated_options(method: str, opts: dict, m: int, n: int) -> dict:
     out["tol"] = _optional("tol", opts["tol"], minimum=0.0)
     if opts["dtype"] not in ("float64", "float32"):
         raise TomoreconError(f"dtype must be 'float64' or 'float32', got {opts['dtype']!r}")
+    if opts["threads"] is not None:
+        out["threads"] = check_int("threads", opts["threads"], minimum=1,
+                                   maximum=available_cores())
     if method == "mart":
         blocks = opts["blocks"]
         if isinstance(blocks, str):
@@ -172,7 +176,10 @@ def solve(A: object, b: object, method: str = "lp", *, reduce: bool = True,
         disjoint rays, which makes block MART equal to ray-by-ray MART; the
         string "rays" processes one ray at a time), ``tol`` (stop when
         ``||Ax - b|| <= tol ||b||``), ``record_history``, ``dtype``
-        ("float64", or "float32" for speed at single precision).
+        ("float64", or "float32" for speed at single precision), ``threads``
+        (threads of the compiled kernels, from 1 to the cores available;
+        default None: :func:`tomorecon.core.threads.get_threads`; the result
+        is the same, to the bit, for any count).
         ``smart``: as mart without ``blocks``.
 
     Returns
@@ -346,7 +353,7 @@ def _dispatch(method, P, b, opts, m_full, n_full, cols, rows, geom_blocks):
     if method == "smart":
         x, k, status, msg, hist, info = it.smart(P, b, n_sweeps=opts["n_sweeps"], relaxation=mu,
                                                  start=start, tol=tol, record=record,
-                                                 dtype=dtype)
+                                                 dtype=dtype, threads=opts["threads"])
         return x, k, status, msg, hist, None, info
     blocks = opts["blocks"]
     if isinstance(blocks, str):  # "rays", checked
@@ -360,7 +367,8 @@ def _dispatch(method, P, b, opts, m_full, n_full, cols, rows, geom_blocks):
                 blocks = blocks[rows]
     x, k, status, msg, hist, info = it.mart(P, b, n_sweeps=opts["n_sweeps"], relaxation=mu,
                                             start=start, blocks=blocks, tol=tol,
-                                            record=record, dtype=dtype)
+                                            record=record, dtype=dtype,
+                                            threads=opts["threads"])
     return x, k, status, msg, hist, None, info
 
 
