@@ -107,8 +107,11 @@ def test_integer_window_offset_recovers_integer_shift(blobs, vol_a):
 
 def test_identical_volumes_give_zero(vol_a):
     field = piv3d(vol_a, vol_a, passes=2)
-    # Identical windows give a symmetric correlation peak at zero: rounding only.
-    np.testing.assert_allclose(field.displacement, 0.0, atol=1e-9)
+    # Identical windows give a symmetric correlation peak at zero: rounding only. The
+    # correlation is computed in float32, whose rounding (about 1e-7 of the peak) leaves
+    # the two neighbours of the peak unequal by that much and moves the fit by up to
+    # 1.4e-7 voxel (measured); 1e-6 bounds it (it was 1e-9 in float64).
+    np.testing.assert_allclose(field.displacement, 0.0, atol=1e-6)
     assert np.all(field.peak_ratio > 1)
 
 
@@ -219,14 +222,23 @@ def test_chunked_equals_unchunked(blobs, vol_a, deform):
     vol_b, _ = rotation_pair(blobs)
     whole = piv3d(vol_a, vol_b, passes=2, deform=deform)
     calls = []
-    parts = piv3d(vol_a, vol_b, passes=2, deform=deform, max_windows_per_chunk=7,
-                  progress=lambda done, total: calls.append((done, total)))
+    from tomorecon.core import progress
+    from tomorecon.piv.correlation import _batch_bytes
+
+    # a budget of what 7 window pairs of 16^3 take: batches of at most 7 windows
+    budget = _batch_bytes(7, 16, gathered=not deform)
+    rec = progress.RecordingListener()
+    with progress.listening(rec):
+        parts = piv3d(vol_a, vol_b, passes=2, deform=deform, memory_budget=budget,
+                      progress=lambda done, total: calls.append((done, total)))
     for name in ("centers", "displacement", "peak_ratio", "outlier", "replaced"):
         np.testing.assert_array_equal(getattr(parts, name), getattr(whole, name))
     n = whole.peak_ratio.size
     assert calls[-1] == (2 * n, 2 * n)
     assert [d for d, _ in calls] == sorted(d for d, _ in calls)
-    assert len(calls) == 2 * -(-n // 7)
+    n_batches = next(total for kind, name, _, total in rec.events
+                     if kind == "start" and name == "PIV pass 1/2")
+    assert len(calls) == 2 * n_batches and n_batches >= -(-n // 7)
 
 
 def test_grid_and_result_fields(vol_a):
@@ -279,6 +291,8 @@ def test_to_world_and_flat():
         ({"median_threshold": 0.0}, "median_threshold"),
         ({"median_eps": -1.0}, "median_eps"),
         ({"max_windows_per_chunk": 0}, "max_windows_per_chunk"),
+        ({"memory_budget": 0}, "memory_budget"),
+        ({"memory_budget": 1000}, "memory_budget"),
         ({"progress": 3}, "progress"),
     ],
 )

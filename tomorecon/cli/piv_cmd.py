@@ -24,6 +24,7 @@ from tomorecon.cli._common import (
     parse_list,
     pos_int,
 )
+from tomorecon.core.memory import parse_memory
 
 
 def add_piv_command(sub: argparse._SubParsersAction, **common) -> None:
@@ -53,6 +54,10 @@ def add_piv_command(sub: argparse._SubParsersAction, **common) -> None:
     p.add_argument("--sweep-ppp", default=None, metavar="LIST",
                    help="also run at these seedings (e.g. 0.02,0.05,0.08) and write sweep.*")
     p.add_argument("--json", action="store_true", help="print the report as JSON")
+    p.add_argument("--piv-memory", default=None, metavar="SIZE",
+                   help="memory the correlation's batches and the deformation may take at "
+                        "once: 1G, 512M, 2GiB (powers of 1024), 1GB (powers of 1000) or "
+                        "bytes (default 1G); it bounds memory, not the result")
     add_memory_argument(p)
     p.set_defaults(func=run_piv_cmd)
 
@@ -67,6 +72,9 @@ def run_piv_cmd(args: argparse.Namespace) -> int:
     from tomorecon.pipeline.piv_case import piv_failures, run_piv_case, seeding_sweep
     from tomorecon.report.piv import write_piv
 
+    budget = None  # checked before the long run, like --sweep-ppp
+    if args.piv_memory is not None:
+        budget = parse_memory(args.piv_memory, "--piv-memory")
     ppps = None
     if args.sweep_ppp:  # checked before the long run, not after it
         ppps = parse_list("--sweep-ppp", args.sweep_ppp, float)
@@ -82,6 +90,8 @@ def run_piv_cmd(args: argparse.Namespace) -> int:
 
     kw = {"window": args.window, "overlap": args.overlap, "passes": args.passes,
           "max_memory": memory_limit(args)}
+    if budget is not None:
+        kw["memory_budget"] = budget
     res = run_piv_case(case, args.method, progress=say, **kw)
     info = res.to_dict()
     if info["seeding"] and info["seeding"]["warning"]:

@@ -121,11 +121,13 @@ def true_displacement(case: CaseConfig, positions: np.ndarray) -> np.ndarray:
 def run_piv_case(case: CaseConfig, method: str | None = None, *, window: int | None = None,
                  overlap: float = 0.5, passes: int = 3,
                  experiment: SyntheticExperiment | None = None,
-                 progress=None, max_memory: int | None = None) -> PIVCaseResult:
+                 progress=None, max_memory: int | None = None,
+                 memory_budget: int | None = None) -> PIVCaseResult:
     """Reconstruct both frames of a case, correlate them, and score the field.
 
     ``max_memory`` (bytes; default the machine's memory) bounds every stage,
-    each estimated before it allocates.
+    each estimated before it allocates. ``memory_budget`` (bytes; default
+    :func:`~tomorecon.piv.piv3d`'s 1 GiB) bounds the PIV's batched work.
     """
     from tomorecon.piv import piv3d
 
@@ -142,8 +144,9 @@ def run_piv_case(case: CaseConfig, method: str | None = None, *, window: int | N
     w = window or default_window(g.shape)
     say(f"correlating {g.shape} voxels, windows of {w}, overlap {overlap:g}, {passes} passes")
     t1 = time.perf_counter()
+    budget = {} if memory_budget is None else {"memory_budget": memory_budget}
     field = piv3d(rec0.volume, rec1.volume, window=w, overlap=overlap, passes=passes,
-                  max_memory=max_memory)
+                  max_memory=max_memory, **budget)
     piv_s = time.perf_counter() - t1
     pos, vel = field.to_world(g.origin, g.voxel_size, case.flow.dt)
     true_vel = true_displacement(case, pos) / case.flow.dt
