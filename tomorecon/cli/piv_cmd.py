@@ -58,6 +58,13 @@ def add_piv_command(sub: argparse._SubParsersAction, **common) -> None:
                    help="memory the correlation's batches and the deformation may take at "
                         "once: 1G, 512M, 2GiB (powers of 1024), 1GB (powers of 1000) or "
                         "bytes (default 1G); it bounds memory, not the result")
+    p.add_argument("--projector", choices=("stored", "onthefly", "auto", "full"),
+                   default="auto",
+                   help="the reconstructions' projector, as for tomorecon reconstruct --case "
+                        "(default auto: the reduced matrix stored when it fits)")
+    p.add_argument("--threads", type=pos_int, default=None, metavar="N",
+                   help="threads of the compiled kernels and the correlation (default: every "
+                        "core)")
     add_memory_argument(p)
     p.set_defaults(func=run_piv_cmd)
 
@@ -80,19 +87,21 @@ def run_piv_cmd(args: argparse.Namespace) -> int:
         ppps = parse_list("--sweep-ppp", args.sweep_ppp, float)
         if any(not p > 0 for p in ppps):
             raise UsageError("argument --sweep-ppp: seedings must be positive")
+    if args.threads is not None:
+        from tomorecon.core.threads import available_cores
+
+        if args.threads > available_cores():
+            raise UsageError(f"argument --threads: at most {available_cores()} cores are "
+                             f"available to this process, got {args.threads}")
     check_target(args.out, "piv", overwrite=args.overwrite, option="argument -o/--out",
                  overwrite_option="--overwrite")
     case = load_case(args.case)
-
-    def say(message: str) -> None:
-        if sys.stderr.isatty():
-            print(message, file=sys.stderr, flush=True)
-
     kw = {"window": args.window, "overlap": args.overlap, "passes": args.passes,
-          "max_memory": memory_limit(args)}
+          "max_memory": memory_limit(args), "projector": args.projector,
+          "threads": args.threads}
     if budget is not None:
         kw["memory_budget"] = budget
-    res = run_piv_case(case, args.method, progress=say, **kw)
+    res = run_piv_case(case, args.method, **kw)
     info = res.to_dict()
     if info["seeding"] and info["seeding"]["warning"]:
         print(f"warning: {info['seeding']['warning']}", file=sys.stderr)

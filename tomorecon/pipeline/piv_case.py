@@ -122,24 +122,39 @@ def run_piv_case(case: CaseConfig, method: str | None = None, *, window: int | N
                  overlap: float = 0.5, passes: int = 3,
                  experiment: SyntheticExperiment | None = None,
                  progress=None, max_memory: int | None = None,
-                 memory_budget: int | None = None) -> PIVCaseResult:
+                 memory_budget: int | None = None, projector: str = "auto",
+                 threads: int | None = None) -> PIVCaseResult:
     """Reconstruct both frames of a case, correlate them, and score the field.
 
     ``max_memory`` (bytes; default the machine's memory) bounds every stage,
     each estimated before it allocates. ``memory_budget`` (bytes; default
     :func:`~tomorecon.piv.piv3d`'s 1 GiB) bounds the PIV's batched work.
+    ``projector`` and ``threads`` are :func:`reconstruct_case`'s; the thread
+    count holds for the correlation too.
     """
+    from tomorecon.core.threads import using_threads
+
+    with using_threads(threads):
+        return _run_piv_case(case, method, window, overlap, passes, experiment, progress,
+                             max_memory, memory_budget, projector)
+
+
+def _run_piv_case(case, method, window, overlap, passes, experiment, progress, max_memory,
+                  memory_budget, projector) -> PIVCaseResult:
+    from tomorecon.core import progress as tasks
     from tomorecon.piv import piv3d
 
     say = progress or (lambda message: None)
     t0 = time.perf_counter()
     exp = experiment if experiment is not None else run_case(case, max_memory=max_memory)
     say("reconstructing frame 0")
-    rec0: CaseReconstruction = reconstruct_case(case, method, experiment=exp, frame=0,
-                                                max_memory=max_memory)
+    with tasks.task("reconstructing frame 0/2"):
+        rec0: CaseReconstruction = reconstruct_case(case, method, experiment=exp, frame=0,
+                                                    max_memory=max_memory, projector=projector)
     say("reconstructing frame 1")
-    rec1 = reconstruct_case(case, method, experiment=exp, frame=1, system=rec0.system,
-                            thresholds=False, max_memory=max_memory)
+    with tasks.task("reconstructing frame 1/2"):  # its own active set: the images differ
+        rec1 = reconstruct_case(case, method, experiment=exp, frame=1, system=rec0.system,
+                                thresholds=False, max_memory=max_memory, projector=projector)
     g = exp.grid
     w = window or default_window(g.shape)
     say(f"correlating {g.shape} voxels, windows of {w}, overlap {overlap:g}, {passes} passes")
