@@ -68,7 +68,8 @@ def test_lab_case_geometry_is_as_stated():
         extent = uv.max(axis=0) - uv.min(axis=0)
         assert np.all(extent > 0.8 * np.array([cam.width, cam.height]))
     assert case.imaging.diameter_px == 3.0
-    assert case.seeding.ppp == 0.025  # provisional, see the case file
+    # the seeding ladder's choice (the case file gives the ladder): never below 0.025 ppp
+    assert case.seeding.ppp == 0.06
     assert case.reconstruction.method == "smart" and case.zero_threshold == 10
     # the vortex moves nothing more than a few voxels between the frames
     flow = make_flow(case.flow.kind, **case.flow.params)
@@ -87,7 +88,7 @@ def test_scaled_lab_case_synthesises_with_progress():
         exp = run_case(case)
     assert exp.grid.shape == (125, 125, 20)
     assert all(r.image.shape == (128, 128) for r in exp.images[0])
-    assert np.mean(exp.ppp) == pytest.approx(0.025, rel=0.1)
+    assert np.mean(exp.ppp) == pytest.approx(case.seeding.ppp, rel=0.1)
     assert exp.volumes[0].dtype == np.float64  # a small grid stays float64
     for f in (0, 1):  # the volumes hold the particles' intensity (a few cut by the border)
         total = exp.particles[f].intensities.sum()
@@ -151,12 +152,16 @@ def traced_peak(f) -> float:
 def test_case_memory_bounds_the_traced_peak(monkeypatch):
     case = scaled(load_case(LAB))
     peak = traced_peak(lambda: run_case(case))
-    assert peak <= case_memory(case) <= 3 * peak + 2**20
+    # safe side, and not wildly so: at 0.06 ppp on this small grid the true volumes'
+    # per-entry chunk allowance (40 bytes) dominates, about 5x what is traced
+    assert peak <= case_memory(case) <= 6 * peak + 2**20
     # and in float32 slabs (the lab case's mode), at a size where the volumes dominate
     monkeypatch.setattr(case_module, "FLOAT32_VOXELS", 1000)
     monkeypatch.setattr(case_module, "_VOLUME_SPAN", 40_000)
     peak = traced_peak(lambda: run_case(case))
-    assert peak <= case_memory(case) <= 3 * peak + 2**20
+    # safe side, and not wildly so: at 0.06 ppp on this small grid the true volumes'
+    # per-entry chunk allowance (40 bytes) dominates, about 5x what is traced
+    assert peak <= case_memory(case) <= 6 * peak + 2**20
     monkeypatch.undo()  # the default chunks and spans
     grid = VoxelGrid((0.0, 0.0, 0.0), 0.1, (200, 100, 40))
     rng = np.random.default_rng(0)
