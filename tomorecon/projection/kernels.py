@@ -142,6 +142,15 @@ def _axis_weight(p, center, sd, kind):
 
 
 @_jit
+def _count_rect(used, part, c, v0, v1, u0, u1):
+    """One footprint rectangle into the difference image ``used[part, c]``."""
+    used[part, c, v0, u0] += 1
+    used[part, c, v0, u1 + 1] -= 1
+    used[part, c, v1 + 1, u0] -= 1
+    used[part, c, v1 + 1, u1 + 1] += 1
+
+
+@_jit
 def _rect_sum(integral, c, v0, v1, u0, u1):
     return (integral[c, v1 + 1, u1 + 1] - integral[c, v0, u1 + 1]
             - integral[c, v1 + 1, u0] + integral[c, v0, u0])
@@ -191,10 +200,7 @@ def active_pass(cams, sizes, origin, s, shape, ix0, ix1, zero_int, lit_int, kind
                     v0, v1, seen_v = _pixel_range(v, sv, kind, sizes[c, 1])
                     if not (seen_u and seen_v):
                         continue
-                    used[part, c, v0, u0] += 1
-                    used[part, c, v0, u1 + 1] -= 1
-                    used[part, c, v1 + 1, u0] -= 1
-                    used[part, c, v1 + 1, u1 + 1] += 1
+                    _count_rect(used, part, c, v0, v1, u0, u1)
                     if not zero and _rect_sum(zero_int, c, v0, v1, u0, u1) > 0:
                         zero = True
                     if not lit and _rect_sum(lit_int, c, v0, v1, u0, u1) > 0:
@@ -232,10 +238,7 @@ def mark_rects(cams, sizes, origin, s, shape, flat, kind, used, half_max):
                 v0, v1, seen_v = _pixel_range(v, sv, kind, sizes[c, 1])
                 if not (seen_u and seen_v):
                     continue
-                used[part, c, v0, u0] += 1
-                used[part, c, v0, u1 + 1] -= 1
-                used[part, c, v1 + 1, u0] -= 1
-                used[part, c, v1 + 1, u1 + 1] += 1
+                _count_rect(used, part, c, v0, v1, u0, u1)
 
 
 @_pjit
@@ -308,10 +311,7 @@ def active_pass_culled(cams, sizes, origin, s, shape, ix0, ix1, zero_mask, zero_
                     if not (seen_u and seen_v):
                         continue
                     if (edge >> c) & 1:
-                        used[part, c, v0, u0] += 1
-                        used[part, c, v0, u1 + 1] -= 1
-                        used[part, c, v1 + 1, u0] -= 1
-                        used[part, c, v1 + 1, u1 + 1] += 1
+                        _count_rect(used, part, c, v0, v1, u0, u1)
                     if not zero and _rect_sum(zero_int, c, v0, v1, u0, u1) > 0:
                         zero = True
                     if not lit and _rect_sum(lit_int, c, v0, v1, u0, u1) > 0:
