@@ -227,6 +227,52 @@ def test_mart_disjoint_step_matches_gather_form(dtype, index, mu):
     assert np.any((out == 0) & (x > 0))
 
 
+@pytest.mark.parametrize("dtype", DTYPES)
+def test_empty_data_means_unit_weights(dtype):
+    """``data`` of length 0: every weight 1, the same bits as ones written out."""
+    A = random_matrix(70, 90, dtype, np.int32, seed=11)
+    A.data[:] = 1
+    AT = sp.csr_array(A.T)
+    C = sp.csc_array(A)
+    none = np.empty(0, dtype)
+    rng = np.random.default_rng(12)
+    x0 = rng.uniform(0.2, 2.0, A.shape[1]).astype(dtype)
+    x0[::9] = 0
+    b = rng.uniform(0.0, 2.0, A.shape[0]).astype(dtype)
+    b[::5] = 0
+    logr = rng.normal(0, 0.3, A.shape[0]).astype(dtype)
+    logr[::8] = -np.inf
+    scale = np.full(A.shape[1], 0.3, dtype)
+    # a block of rays sharing no cell, for the MART step
+    D = sp.csr_array(A, copy=True)
+    seen = np.zeros(A.shape[1], bool)
+    for i in range(D.shape[0]):
+        sl = slice(D.indptr[i], D.indptr[i + 1])
+        D.data[sl] = np.where(seen[D.indices[sl]], 0.0, 1.0)
+        seen[D.indices[sl]] = True
+    D.eliminate_zeros()
+    assert np.all(D.data == 1)
+
+    def run(unit: bool):
+        w = (lambda M: none) if unit else (lambda M: M.data)
+        m = A.shape[0]
+        outs = [np.empty(m, dtype) for _ in range(3)]
+        K.gather_matvec(A.indptr, A.indices, w(A), x0, outs[0])
+        K.scatter_matvec(C.indptr, C.indices, w(C), x0, outs[1], np.empty((K.N_PARTS, m), dtype))
+        K.forward_log_ratio(A.indptr, A.indices, w(A), x0, b, outs[2])
+        x = x0.copy()
+        K.multiplicative_update(AT.indptr, AT.indices, w(AT), logr, scale, x)
+        outs.append(x)
+        for mu in (1.0, 0.6):
+            x = x0.copy()
+            K.mart_disjoint_step_serial(D.indptr, D.indices, w(D), b, dtype(mu), x)
+            outs.append(x)
+        return outs
+
+    for a, c in zip(run(True), run(False), strict=True):
+        assert a.tobytes() == c.tobytes()
+
+
 def test_kernels_take_empty_structures():
     for dtype in DTYPES:
         e = np.zeros(0, dtype)

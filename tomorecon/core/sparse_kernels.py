@@ -26,6 +26,11 @@ cost of a parallel launch, which for small systems (or on a loaded machine,
 where waking a second thread can take a scheduler time slice) outweighs the
 work. The solvers pick the twin by the number of nonzeros.
 
+Unit weights: ``data`` may be an empty array, meaning that every stored
+weight is 1 (a binary lattice matrix); the kernels then skip reading and
+multiplying the weights, which saves a quarter of the time of a product, with
+the same results to the bit (``1 * v == v``).
+
 Sums are accumulated in the dtype of the values (float32 sums stay float32, as
 scipy's and ASTRA's single-precision products do); ``fastmath`` is off, so the
 order of the additions is the storage order.
@@ -74,25 +79,35 @@ def gather_matvec(indptr, indices, data, x, out):
     """``out[i] = sum_k data[k] * x[indices[k]]`` for ``k`` in row ``i``.
 
     ``(indptr, indices, data)`` is a CSR structure with ``len(indptr) - 1 ==
-    len(out)`` rows; ``x`` and ``out`` have the dtype of ``data``. Parallel over
-    rows, each a serial sum in storage order.
+    len(out)`` rows (``data`` empty: unit weights); ``x`` and ``out`` have the
+    dtype of the weights. Parallel over rows, each a serial sum in storage order.
     """
     zero = np.zeros(1, dtype=out.dtype)[0]
+    unit = data.shape[0] == 0
     for i in numba.prange(out.shape[0]):
         s = zero
-        for k in range(np.uintp(indptr[i]), np.uintp(indptr[i + 1])):
-            s += data[k] * x[np.uintp(indices[k])]
+        if unit:
+            for k in range(np.uintp(indptr[i]), np.uintp(indptr[i + 1])):
+                s += x[np.uintp(indices[k])]
+        else:
+            for k in range(np.uintp(indptr[i]), np.uintp(indptr[i + 1])):
+                s += data[k] * x[np.uintp(indices[k])]
         out[i] = s
 
 
 @numba.njit(**_JIT)
 def gather_matvec_serial(indptr, indices, data, x, out):
-    """:func:`gather_matvec` on the calling thread."""
+    """:func:`gather_matvec` on the calling thread: the same body, the same result."""
     zero = np.zeros(1, dtype=out.dtype)[0]
+    unit = data.shape[0] == 0
     for i in range(out.shape[0]):
         s = zero
-        for k in range(np.uintp(indptr[i]), np.uintp(indptr[i + 1])):
-            s += data[k] * x[np.uintp(indices[k])]
+        if unit:
+            for k in range(np.uintp(indptr[i]), np.uintp(indptr[i + 1])):
+                s += x[np.uintp(indices[k])]
+        else:
+            for k in range(np.uintp(indptr[i]), np.uintp(indptr[i + 1])):
+                s += data[k] * x[np.uintp(indices[k])]
         out[i] = s
 
 
@@ -132,14 +147,19 @@ def scatter_matvec(indptr, indices, data, x, out, buffers):
     n_parts = buffers.shape[0]
     bounds = scatter_parts(indptr, n_parts)
     zero = np.zeros(1, dtype=out.dtype)[0]
+    unit = data.shape[0] == 0
     for p in numba.prange(n_parts):
         buf = buffers[p]
         for i in range(buf.shape[0]):
             buf[i] = zero
         for j in range(bounds[p], bounds[p + 1]):
             xj = x[j]
-            for k in range(np.uintp(indptr[j]), np.uintp(indptr[j + 1])):
-                buf[np.uintp(indices[k])] += data[k] * xj
+            if unit:
+                for k in range(np.uintp(indptr[j]), np.uintp(indptr[j + 1])):
+                    buf[np.uintp(indices[k])] += xj
+            else:
+                for k in range(np.uintp(indptr[j]), np.uintp(indptr[j + 1])):
+                    buf[np.uintp(indices[k])] += data[k] * xj
     for i in numba.prange(out.shape[0]):
         s = buffers[0, i]
         for p in range(1, n_parts):
@@ -149,18 +169,23 @@ def scatter_matvec(indptr, indices, data, x, out, buffers):
 
 @numba.njit(**_JIT)
 def scatter_matvec_serial(indptr, indices, data, x, out, buffers):
-    """:func:`scatter_matvec` on the calling thread (the same parts, the same result)."""
+    """:func:`scatter_matvec` on the calling thread: the same body, the same result."""
     n_parts = buffers.shape[0]
     bounds = scatter_parts(indptr, n_parts)
     zero = np.zeros(1, dtype=out.dtype)[0]
+    unit = data.shape[0] == 0
     for p in range(n_parts):
         buf = buffers[p]
         for i in range(buf.shape[0]):
             buf[i] = zero
         for j in range(bounds[p], bounds[p + 1]):
             xj = x[j]
-            for k in range(np.uintp(indptr[j]), np.uintp(indptr[j + 1])):
-                buf[np.uintp(indices[k])] += data[k] * xj
+            if unit:
+                for k in range(np.uintp(indptr[j]), np.uintp(indptr[j + 1])):
+                    buf[np.uintp(indices[k])] += xj
+            else:
+                for k in range(np.uintp(indptr[j]), np.uintp(indptr[j + 1])):
+                    buf[np.uintp(indices[k])] += data[k] * xj
     for i in range(out.shape[0]):
         s = buffers[0, i]
         for p in range(1, n_parts):
@@ -188,7 +213,7 @@ def log_ratio(b, p, out):
 
 @numba.njit(**_JIT)
 def log_ratio_serial(b, p, out):
-    """:func:`log_ratio` on the calling thread."""
+    """:func:`log_ratio` on the calling thread: the same body, the same result."""
     zero = np.zeros(1, dtype=out.dtype)[0]
     ninf = np.full(1, -np.inf, dtype=out.dtype)[0]
     for i in range(out.shape[0]):
@@ -209,10 +234,15 @@ def forward_log_ratio(indptr, indices, data, x, b, out):
     """
     zero = np.zeros(1, dtype=out.dtype)[0]
     ninf = np.full(1, -np.inf, dtype=out.dtype)[0]
+    unit = data.shape[0] == 0
     for i in numba.prange(out.shape[0]):
         s = zero
-        for k in range(np.uintp(indptr[i]), np.uintp(indptr[i + 1])):
-            s += data[k] * x[np.uintp(indices[k])]
+        if unit:
+            for k in range(np.uintp(indptr[i]), np.uintp(indptr[i + 1])):
+                s += x[np.uintp(indices[k])]
+        else:
+            for k in range(np.uintp(indptr[i]), np.uintp(indptr[i + 1])):
+                s += data[k] * x[np.uintp(indices[k])]
         bi = b[i]
         if s > 0:
             out[i] = math.log(bi / s) if bi > 0 else ninf
@@ -222,13 +252,18 @@ def forward_log_ratio(indptr, indices, data, x, b, out):
 
 @numba.njit(**_JIT)
 def forward_log_ratio_serial(indptr, indices, data, x, b, out):
-    """:func:`forward_log_ratio` on the calling thread."""
+    """:func:`forward_log_ratio` on the calling thread: the same body, the same result."""
     zero = np.zeros(1, dtype=out.dtype)[0]
     ninf = np.full(1, -np.inf, dtype=out.dtype)[0]
+    unit = data.shape[0] == 0
     for i in range(out.shape[0]):
         s = zero
-        for k in range(np.uintp(indptr[i]), np.uintp(indptr[i + 1])):
-            s += data[k] * x[np.uintp(indices[k])]
+        if unit:
+            for k in range(np.uintp(indptr[i]), np.uintp(indptr[i + 1])):
+                s += x[np.uintp(indices[k])]
+        else:
+            for k in range(np.uintp(indptr[i]), np.uintp(indptr[i + 1])):
+                s += data[k] * x[np.uintp(indices[k])]
         bi = b[i]
         if s > 0:
             out[i] = math.log(bi / s) if bi > 0 else ninf
@@ -249,14 +284,19 @@ def multiplicative_update(indptr, indices, data, logr, scale, x):
     it also never forms ``0 * inf``). Parallel over cells.
     """
     zero = np.zeros(1, dtype=x.dtype)[0]
+    unit = data.shape[0] == 0
     for j in numba.prange(x.shape[0]):
         if x[j] == 0:
             continue  # stays 0, whatever its rays say
         s = zero
-        for k in range(np.uintp(indptr[j]), np.uintp(indptr[j + 1])):
-            w = data[k]
-            if w != 0:
-                s += w * logr[np.uintp(indices[k])]
+        if unit:
+            for k in range(np.uintp(indptr[j]), np.uintp(indptr[j + 1])):
+                s += logr[np.uintp(indices[k])]
+        else:
+            for k in range(np.uintp(indptr[j]), np.uintp(indptr[j + 1])):
+                w = data[k]
+                if w != 0:
+                    s += w * logr[np.uintp(indices[k])]
         if s == -np.inf:
             x[j] = zero
         elif s != 0:
@@ -265,16 +305,21 @@ def multiplicative_update(indptr, indices, data, logr, scale, x):
 
 @numba.njit(**_JIT)
 def multiplicative_update_serial(indptr, indices, data, logr, scale, x):
-    """:func:`multiplicative_update` on the calling thread."""
+    """:func:`multiplicative_update` on the calling thread: the same body, the same result."""
     zero = np.zeros(1, dtype=x.dtype)[0]
+    unit = data.shape[0] == 0
     for j in range(x.shape[0]):
         if x[j] == 0:
             continue  # stays 0, whatever its rays say
         s = zero
-        for k in range(np.uintp(indptr[j]), np.uintp(indptr[j + 1])):
-            w = data[k]
-            if w != 0:
-                s += w * logr[np.uintp(indices[k])]
+        if unit:
+            for k in range(np.uintp(indptr[j]), np.uintp(indptr[j + 1])):
+                s += logr[np.uintp(indices[k])]
+        else:
+            for k in range(np.uintp(indptr[j]), np.uintp(indptr[j + 1])):
+                w = data[k]
+                if w != 0:
+                    s += w * logr[np.uintp(indices[k])]
         if s == -np.inf:
             x[j] = zero
         elif s != 0:
@@ -294,39 +339,61 @@ def mart_disjoint_step(indptr, indices, data, b, mu, x):
     nonzero weight) to zero. Where ``mu * w == 1`` the power is a multiplication.
     """
     zero = np.zeros(1, dtype=x.dtype)[0]
+    one = zero + 1
+    unit = data.shape[0] == 0
+    plain = unit and mu == 1
     for i in numba.prange(b.shape[0]):
         lo = np.uintp(indptr[i])
         hi = np.uintp(indptr[i + 1])
         s = zero
-        for k in range(lo, hi):
-            s += data[k] * x[np.uintp(indices[k])]
+        if unit:
+            for k in range(lo, hi):
+                s += x[np.uintp(indices[k])]
+        else:
+            for k in range(lo, hi):
+                s += data[k] * x[np.uintp(indices[k])]
         if s > 0:
             r = b[i] / s
-            for k in range(lo, hi):
-                e = mu * data[k]
-                j = np.uintp(indices[k])
-                if e == 1:
-                    x[j] *= r
-                elif e != 0:
-                    x[j] *= r ** e
+            if plain:
+                for k in range(lo, hi):
+                    x[np.uintp(indices[k])] *= r
+            else:
+                for k in range(lo, hi):
+                    e = mu * (one if unit else data[k])
+                    j = np.uintp(indices[k])
+                    if e == 1:
+                        x[j] *= r
+                    elif e != 0:
+                        x[j] *= r ** e
 
 
 @numba.njit(**_JIT)
 def mart_disjoint_step_serial(indptr, indices, data, b, mu, x):
-    """:func:`mart_disjoint_step` on the calling thread."""
+    """:func:`mart_disjoint_step` on the calling thread: the same body, the same result."""
     zero = np.zeros(1, dtype=x.dtype)[0]
+    one = zero + 1
+    unit = data.shape[0] == 0
+    plain = unit and mu == 1
     for i in range(b.shape[0]):
         lo = np.uintp(indptr[i])
         hi = np.uintp(indptr[i + 1])
         s = zero
-        for k in range(lo, hi):
-            s += data[k] * x[np.uintp(indices[k])]
+        if unit:
+            for k in range(lo, hi):
+                s += x[np.uintp(indices[k])]
+        else:
+            for k in range(lo, hi):
+                s += data[k] * x[np.uintp(indices[k])]
         if s > 0:
             r = b[i] / s
-            for k in range(lo, hi):
-                e = mu * data[k]
-                j = np.uintp(indices[k])
-                if e == 1:
-                    x[j] *= r
-                elif e != 0:
-                    x[j] *= r ** e
+            if plain:
+                for k in range(lo, hi):
+                    x[np.uintp(indices[k])] *= r
+            else:
+                for k in range(lo, hi):
+                    e = mu * (one if unit else data[k])
+                    j = np.uintp(indices[k])
+                    if e == 1:
+                        x[j] *= r
+                    elif e != 0:
+                        x[j] *= r ** e

@@ -22,8 +22,10 @@ _INT32_MAX = np.iinfo(np.int32).max
 
 #: Below this many nonzeros (elements for ``kernel("log_ratio", n)``) the solvers
 #: run the serial twins of the kernels: a parallel launch would cost more than
-#: it saves (and on a loaded machine far more). The results are the same to the bit.
-PARALLEL_MIN_WORK = 1 << 16
+#: it saves, and on a machine with a busy core far more (SMART on cube4 d = 30,
+#: 108,000 nonzeros: 1.3x faster on two threads when idle, 3.8x slower with one
+#: core taken by another process). The results are the same to the bit.
+PARALLEL_MIN_WORK = 1 << 18
 
 
 def _parallel(work: int) -> bool:
@@ -112,12 +114,18 @@ def sweep_ops(P: Projector, dtype: type | np.dtype, rows: np.ndarray | None = No
     return NumpySweepOps(P if rows is None else P.restrict(rows=rows), dtype)
 
 
-def _compressed(M: sp.csr_array, dtype: np.dtype) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """``(indptr, indices, data)`` of a CSR matrix, int32 indices when they fit."""
+def _compressed(M: sp.csr_array, dtype: np.dtype,
+                unit: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(indptr, indices, data)`` of a CSR matrix, int32 indices when they fit.
+
+    ``unit``: every weight is 1, and ``data`` is left empty (the kernels'
+    convention for unit weights: they then neither read nor multiply them).
+    """
     fits = M.nnz <= _INT32_MAX and max(M.shape) <= _INT32_MAX
     idx = np.int32 if fits else np.int64
+    data = np.empty(0, dtype=dtype) if unit else np.ascontiguousarray(M.data, dtype=dtype)
     return (np.ascontiguousarray(M.indptr, dtype=idx), np.ascontiguousarray(M.indices, dtype=idx),
-            np.ascontiguousarray(M.data, dtype=dtype))
+            data)
 
 
 class CSRSweepOps:
@@ -136,7 +144,8 @@ class CSRSweepOps:
         self.dtype = np.dtype(dtype)
         self.n_rays, self.n_cells = (int(s) for s in A.shape)
         self._A64 = A
-        self._a = _compressed(A, self.dtype)
+        self.unit = bool(np.all(A.data == 1))  # a binary matrix: no weights to read
+        self._a = _compressed(A, self.dtype, self.unit)
         self._at: tuple | None = None
         counts = np.bincount(A.indices, minlength=self.n_cells)
         self.disjoint = bool(counts.max(initial=0) <= 1)
@@ -154,7 +163,7 @@ class CSRSweepOps:
 
     def _transpose(self) -> tuple:
         if self._at is None:
-            self._at = _compressed(sp.csr_array(self._A64.T), self.dtype)
+            self._at = _compressed(sp.csr_array(self._A64.T), self.dtype, self.unit)
         return self._at
 
     def forward(self, x: np.ndarray, out: np.ndarray) -> None:
