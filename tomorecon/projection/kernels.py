@@ -142,6 +142,23 @@ def _axis_weight(p, center, sd, kind):
 
 
 @_jit
+def _footprint_rect(cam, X, Y, Z, s, kind, width, height):
+    """A voxel's footprint in one camera as a pixel rectangle.
+
+    Returns ``(finite, seen, u0, u1, v0, v1, su, sv)``: whether the footprint
+    is defined (the voxel in front of the camera), whether it meets the image,
+    its clipped pixel ranges and its spreads.
+    """
+    u, v, su, sv = _footprint(cam, X, Y, Z, s)
+    if not (math.isfinite(u) and math.isfinite(v) and math.isfinite(su)
+            and math.isfinite(sv)):
+        return False, False, 0, -1, 0, -1, su, sv
+    u0, u1, seen_u = _pixel_range(u, su, kind, width)
+    v0, v1, seen_v = _pixel_range(v, sv, kind, height)
+    return True, seen_u and seen_v, u0, u1, v0, v1, su, sv
+
+
+@_jit
 def _count_rect(used, part, c, v0, v1, u0, u1):
     """One footprint rectangle into the difference image ``used[part, c]``."""
     used[part, c, v0, u0] += 1
@@ -192,13 +209,9 @@ def active_pass(cams, sizes, origin, s, shape, ix0, ix1, zero_int, lit_int, kind
                 zero = False
                 lit = False
                 for c in range(n_cam):
-                    u, v, su, sv = _footprint(cams[c], X, Y, Z, s)
-                    if not (math.isfinite(u) and math.isfinite(v)
-                            and math.isfinite(su) and math.isfinite(sv)):
-                        continue
-                    u0, u1, seen_u = _pixel_range(u, su, kind, sizes[c, 0])
-                    v0, v1, seen_v = _pixel_range(v, sv, kind, sizes[c, 1])
-                    if not (seen_u and seen_v):
+                    _, seen, u0, u1, v0, v1, _, _ = _footprint_rect(
+                        cams[c], X, Y, Z, s, kind, sizes[c, 0], sizes[c, 1])
+                    if not seen:
                         continue
                     _count_rect(used, part, c, v0, v1, u0, u1)
                     if not zero and _rect_sum(zero_int, c, v0, v1, u0, u1) > 0:
@@ -228,15 +241,13 @@ def mark_rects(cams, sizes, origin, s, shape, flat, kind, used, half_max):
             Y = origin[1] + (iy + 0.5) * s
             Z = origin[2] + (iz + 0.5) * s
             for c in range(n_cam):
-                u, v, su, sv = _footprint(cams[c], X, Y, Z, s)
-                if not (math.isfinite(u) and math.isfinite(v)
-                        and math.isfinite(su) and math.isfinite(sv)):
+                finite, seen, u0, u1, v0, v1, su, sv = _footprint_rect(
+                    cams[c], X, Y, Z, s, kind, sizes[c, 0], sizes[c, 1])
+                if not finite:
                     continue
                 half_max[part, c, 0] = max(half_max[part, c, 0], _half_width(su, kind))
                 half_max[part, c, 1] = max(half_max[part, c, 1], _half_width(sv, kind))
-                u0, u1, seen_u = _pixel_range(u, su, kind, sizes[c, 0])
-                v0, v1, seen_v = _pixel_range(v, sv, kind, sizes[c, 1])
-                if not (seen_u and seen_v):
+                if not seen:
                     continue
                 _count_rect(used, part, c, v0, v1, u0, u1)
 
@@ -302,13 +313,9 @@ def active_pass_culled(cams, sizes, origin, s, shape, ix0, ix1, zero_mask, zero_
                 for c in range(n_cam):
                     if zero and not (edge >> c) & 1:
                         continue
-                    u, v, su, sv = _footprint(cams[c], X, Y, Z, s)
-                    if not (math.isfinite(u) and math.isfinite(v)
-                            and math.isfinite(su) and math.isfinite(sv)):
-                        continue
-                    u0, u1, seen_u = _pixel_range(u, su, kind, sizes[c, 0])
-                    v0, v1, seen_v = _pixel_range(v, sv, kind, sizes[c, 1])
-                    if not (seen_u and seen_v):
+                    _, seen, u0, u1, v0, v1, _, _ = _footprint_rect(
+                        cams[c], X, Y, Z, s, kind, sizes[c, 0], sizes[c, 1])
+                    if not seen:
                         continue
                     if (edge >> c) & 1:
                         _count_rect(used, part, c, v0, v1, u0, u1)
