@@ -1,11 +1,13 @@
-"""Pinhole cameras and camera rigs (OpenCV conventions).
+"""Pinhole cameras with lens distortion and Scheimpflug tilt (OpenCV conventions).
 
 Conventions
 -----------
 * World coordinates in millimetres. A camera maps a world point X to camera
   coordinates ``X_c = R X + t`` (``R`` from the Rodrigues vector ``rvec``),
   looks along its +z axis, and projects with :func:`cv2.projectPoints`
-  (intrinsics ``K``, distortion ``(k1, k2, p1, p2, k3)``).
+  (intrinsics ``K``, distortion ``(k1, k2, p1, p2, k3)``, and the tilted-sensor
+  model of a Scheimpflug lens, angles ``tau_x, tau_y``: OpenCV's
+  ``CALIB_TILTED_MODEL``, the last two of its 14 distortion coefficients).
 * Pixel coordinates ``(u, v)``: u along image columns, v along rows, the
   centre of pixel ``(row, col)`` at ``(u, v) = (col, row)``; a pixel covers
   ``[u - 1/2, u + 1/2] x [v - 1/2, v + 1/2]``. Images are arrays of shape
@@ -16,9 +18,11 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from typing import ClassVar
 
 import numpy as np
 
+from tomorecon.camera.model import CameraModelBase, check_pixels, check_points
 from tomorecon.core.checks import check_float, check_int
 from tomorecon.core.display import CompactRepr, shape_text, short_value
 from tomorecon.core.errors import TomoreconError
@@ -39,21 +43,9 @@ def _vec(name: str, value: object, n: int) -> np.ndarray:
     return arr
 
 
-def _points(points: object) -> np.ndarray:
-    arr = np.asarray(points, dtype=np.float64)
-    if arr.ndim == 1 and arr.shape[0] == 3:
-        arr = arr[None, :]
-    if arr.ndim != 2 or arr.shape[1] != 3:
-        raise TomoreconError(f"points must have shape (N, 3) (world coordinates in mm), "
-                             f"got {arr.shape}")
-    if not np.all(np.isfinite(arr)):
-        raise TomoreconError("points must be finite")
-    return arr
-
-
 @dataclass(frozen=True, eq=False, repr=False)
-class PinholeCamera(CompactRepr):
-    """A calibrated pinhole camera with lens distortion.
+class PinholeCamera(CameraModelBase, CompactRepr):
+    """A calibrated pinhole camera with lens distortion and optional Scheimpflug tilt.
 
     Attributes
     ----------
@@ -72,7 +64,20 @@ class PinholeCamera(CompactRepr):
     pixel_pitch : float
         Pixel size on the sensor, mm (for magnification and reporting).
     name : str
+    tilt : (float, float)
+        ``(tau_x, tau_y)``, the sensor's tilt about the camera's x and y axes in
+        radians (Scheimpflug lens; OpenCV's tilted model). ``(0, 0)``: none.
+
+    References
+    ----------
+    .. [1] OpenCV, "Camera calibration and 3D reconstruction" (``calib3d``):
+       the distortion and tilted-sensor models, ``cv::projectPoints``.
+    .. [2] T. Scheimpflug, British patent 1196 (1904); A. K. Prasad, "Stereoscopic
+       particle image velocimetry", Exp. Fluids 29, 103-116 (2000),
+       doi:10.1007/s003480000143 (the Scheimpflug condition in PIV).
     """
+
+    model: ClassVar[str] = "pinhole"
 
     image_size: tuple[int, int]
     focal_px: tuple[float, float]
@@ -82,6 +87,7 @@ class PinholeCamera(CompactRepr):
     distortion: np.ndarray = field(default_factory=lambda: np.zeros(5))
     pixel_pitch: float = 0.01
     name: str = "camera"
+    tilt: tuple[float, float] = (0.0, 0.0)
 
     def __post_init__(self) -> None:
         for key in ("image_size", "focal_px", "principal_point"):
@@ -101,6 +107,12 @@ class PinholeCamera(CompactRepr):
         object.__setattr__(self, "distortion", _vec("distortion", self.distortion, 5))
         object.__setattr__(self, "pixel_pitch",
                            check_float("pixel_pitch", self.pixel_pitch, minimum=0.0, strict=True))
+        tau = _vec("tilt", self.tilt, 2)
+        if np.any(np.abs(tau) >= np.pi / 4):
+            raise TomoreconError(f"tilt must be two angles in radians below pi/4 in magnitude "
+                                 f"(a Scheimpflug tilt is a few degrees), got {self.tilt!r}")
+        object.__setattr__(self, "tilt", (float(tau[0]), float(tau[1])))
+        object.__setattr__(self, "name", str(self.name))
 
     # --- constructors ------------------------------------------------------------------
 
@@ -108,7 +120,7 @@ class PinholeCamera(CompactRepr):
     def look_at(cls, position: Sequence[float], target: Sequence[float], *,
                 focal_length: float, pixel_pitch: float, image_size: tuple[int, int],
                 up: Sequence[float] = (0.0, 1.0, 0.0), distortion: Sequence[float] = (0,) * 5,
-                name: str = "camera") -> PinholeCamera:
+                name: str = "camera", tilt: Sequence[float] = (0.0, 0.0)) -> PinholeCamera:
         """A camera at ``position`` looking at ``target``.
 
         Parameters
@@ -121,6 +133,8 @@ class PinholeCamera(CompactRepr):
         image_size : (width, height)
         up : 3 floats
             World direction that appears upwards (towards -v) in the image.
+        tilt : (tau_x, tau_y), radians
+            Scheimpflug tilt of the sensor.
         """
         f = check_float("focal_length", focal_length, minimum=0.0, strict=True)
         p = check_float("pixel_pitch", pixel_pitch, minimum=0.0, strict=True)
@@ -144,36 +158,41 @@ class PinholeCamera(CompactRepr):
         w = check_int("image_size width", image_size[0], minimum=1)
         h = check_int("image_size height", image_size[1], minimum=1)
         return cls((w, h), (f / p, f / p), ((w - 1) / 2.0, (h - 1) / 2.0), rvec, -R @ pos,
-                   np.asarray(distortion, dtype=np.float64), p, name)
+                   np.asarray(distortion, dtype=np.float64), p, name, tuple(tilt))
 
     # --- geometry ----------------------------------------------------------------------
-
-    @property
-    def width(self) -> int:
-        return self.image_size[0]
-
-    @property
-    def height(self) -> int:
-        return self.image_size[1]
-
-    @property
-    def shape(self) -> tuple[int, int]:
-        """Image array shape ``(height, width)``."""
-        return (self.image_size[1], self.image_size[0])
-
-    @property
-    def n_pixels(self) -> int:
-        return self.image_size[0] * self.image_size[1]
 
     def _repr_items(self) -> list[tuple[str, str]]:
         center = tuple(round(float(c), 6) + 0.0 for c in self.center)  # no -0 or 1e-14
         distorted = bool(np.any(self.distortion != 0))
-        return [("name", short_value(self.name, 24)),
+        items = [("name", short_value(self.name, 24)),
                 ("image_size", shape_text(self.image_size) + " px"),
                 ("focal_px", short_value(self.focal_px)),
                 ("principal_point", short_value(self.principal_point)),
                 ("pixel_pitch", short_value(self.pixel_pitch)),
                 ("center", short_value(center)), ("distortion", short_value(distorted))]
+        if self.tilted:
+            items.append(("tilt", short_value(self.tilt)))
+        return items
+
+    @property
+    def tilted(self) -> bool:
+        """Whether the sensor is tilted (a Scheimpflug lens)."""
+        return self.tilt != (0.0, 0.0)
+
+    @property
+    def tilt_matrix(self) -> np.ndarray:
+        """OpenCV's 3 x 3 tilt projection matrix of the sensor (identity without tilt)."""
+        return tilt_matrix(*self.tilt)
+
+    def opencv_distortion(self) -> np.ndarray:
+        """The distortion vector to give OpenCV: 5 coefficients, or 14 with a tilt."""
+        if not self.tilted:
+            return self.distortion.copy()
+        out = np.zeros(14)
+        out[:5] = self.distortion
+        out[12:] = self.tilt
+        return out
 
     @property
     def K(self) -> np.ndarray:
@@ -203,7 +222,7 @@ class PinholeCamera(CompactRepr):
 
     def depth(self, points: object) -> np.ndarray:
         """Distance along the optical axis, ``z`` in camera coordinates, mm."""
-        P = _points(points)
+        P = check_points(points)
         return P @ self.R[2] + self.tvec[2]
 
     def project(self, points: object) -> np.ndarray:
@@ -223,7 +242,7 @@ class PinholeCamera(CompactRepr):
         ndarray, shape (N, 2)
             NaN for points at or behind the camera.
         """
-        return project_points(self, _points(points))
+        return project_points(self, check_points(points))
 
     def back_project(self, pixels: object) -> tuple[np.ndarray, np.ndarray]:
         """Lines of sight through pixel coordinates (undistorted with ``cv2.undistortPoints``).
@@ -241,28 +260,22 @@ class PinholeCamera(CompactRepr):
             Unit directions in world coordinates; ``origin + s direction`` for
             ``s > 0`` projects back onto the pixel.
         """
-        uv = np.asarray(pixels, dtype=np.float64).reshape(-1, 2)
-        if not np.all(np.isfinite(uv)):
-            raise TomoreconError("pixels must be finite")
+        uv = check_pixels(pixels)
         cv2 = _cv2()
         # 50 iterations to 1e-12: OpenCV's default of 5 leaves ~1e-3 px with distortion.
         # OpenCV 5 takes the criteria in undistortPoints, 4.x in undistortPointsIter.
         criteria = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 50, 1e-12)
         src = uv.reshape(-1, 1, 2)
         try:
-            xy = cv2.undistortPoints(src, self.K, self.distortion, criteria=criteria)
+            xy = cv2.undistortPoints(src, self.K, self.opencv_distortion(), criteria=criteria)
         except (TypeError, cv2.error):
-            xy = cv2.undistortPointsIter(src, self.K, self.distortion, None, None, criteria)
+            xy = cv2.undistortPointsIter(src, self.K, self.opencv_distortion(), None, None,
+                                         criteria)
         xy = xy.reshape(-1, 2)
         d_cam = np.column_stack([xy, np.ones(xy.shape[0])])
         d = d_cam @ self.R  # R^T d_cam for every row
         d /= np.linalg.norm(d, axis=1, keepdims=True)
         return np.repeat(self.center[None, :], uv.shape[0], axis=0), d
-
-    def pixel_centers(self) -> np.ndarray:
-        """``(u, v)`` of every pixel, in C order of an image of shape (height, width)."""
-        v, u = np.mgrid[0:self.height, 0:self.width]
-        return np.column_stack([u.ravel(), v.ravel()]).astype(np.float64)
 
     def magnification(self, point: object) -> float:
         """Lateral magnification at a world point, sensor mm per world mm: ``f / z``.
@@ -279,8 +292,9 @@ class PinholeCamera(CompactRepr):
     # --- serialisation -----------------------------------------------------------------
 
     def to_dict(self) -> dict:
-        """Plain values with units in the key names' companions (see :mod:`rig_io`)."""
-        return {
+        """Plain values, units in the key names (see :mod:`tomorecon.io.rig_files`)."""
+        out = {
+            "model": "pinhole",
             "name": self.name,
             "image_size_px": [self.width, self.height],
             "focal_length_px": list(self.focal_px),
@@ -290,12 +304,17 @@ class PinholeCamera(CompactRepr):
             "tvec_mm": self.tvec.tolist(),
             "distortion": self.distortion.tolist(),
         }
+        if self.tilted:
+            out["tilt_rad"] = list(self.tilt)
+        return out
 
     @classmethod
     def from_dict(cls, data: dict) -> PinholeCamera:
         """Inverse of :meth:`to_dict`; unknown keys are rejected by name."""
-        allowed = {"name", "image_size_px", "focal_length_px", "principal_point_px",
-                   "pixel_pitch_mm", "rvec_rad", "tvec_mm", "distortion"}
+        allowed = {"model", "name", "image_size_px", "focal_length_px", "principal_point_px",
+                   "pixel_pitch_mm", "rvec_rad", "tvec_mm", "distortion", "tilt_rad"}
+        if data.get("model", "pinhole") != "pinhole":
+            raise TomoreconError(f"camera: model must be 'pinhole' here, got {data['model']!r}")
         unknown = sorted(set(data) - allowed)
         if unknown:
             raise TomoreconError(f"camera: unknown key(s) {', '.join(unknown)}; allowed: "
@@ -305,7 +324,7 @@ class PinholeCamera(CompactRepr):
         if missing:
             raise TomoreconError(f"camera: missing key(s) {', '.join(missing)}")
         for key, n in (("image_size_px", 2), ("focal_length_px", 2), ("principal_point_px", 2),
-                       ("rvec_rad", 3), ("tvec_mm", 3), ("distortion", 5)):
+                       ("rvec_rad", 3), ("tvec_mm", 3), ("distortion", 5), ("tilt_rad", 2)):
             value = data.get(key, [0] * n)
             if not isinstance(value, Sequence | np.ndarray) or isinstance(value, str) or len(
                     value) != n:
@@ -314,7 +333,8 @@ class PinholeCamera(CompactRepr):
         pp = data.get("principal_point_px", [(w - 1) / 2.0, (h - 1) / 2.0])
         return cls((w, h), tuple(data["focal_length_px"]), tuple(pp), data["rvec_rad"],
                    data["tvec_mm"], data.get("distortion", [0.0] * 5),
-                   data.get("pixel_pitch_mm", 0.01), data.get("name", "camera"))
+                   data.get("pixel_pitch_mm", 0.01), data.get("name", "camera"),
+                   tuple(data.get("tilt_rad", (0.0, 0.0))))
 
 
 def project_points(cam: PinholeCamera, points: np.ndarray) -> np.ndarray:
@@ -338,7 +358,30 @@ def project_points(cam: PinholeCamera, points: np.ndarray) -> np.ndarray:
         radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
         xd = x * radial + 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x)
         yd = y * radial + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y
+        if cam.tilted:
+            T = cam.tilt_matrix
+            w = T[2, 0] * xd + T[2, 1] * yd + T[2, 2]
+            xd, yd = ((T[0, 0] * xd + T[0, 1] * yd + T[0, 2]) / w,
+                      (T[1, 0] * xd + T[1, 1] * yd + T[1, 2]) / w)
     (fx, fy), (cx, cy) = cam.focal_px, cam.principal_point
     uv = np.column_stack([fx * xd + cx, fy * yd + cy])
     uv[~(z > 0)] = np.nan
     return uv
+
+
+def tilt_matrix(tau_x: float, tau_y: float) -> np.ndarray:
+    """OpenCV's tilt projection matrix (``computeTiltProjectionMatrix``), 3 x 3.
+
+    The sensor is rotated by ``tau_x`` about the x axis, then ``tau_y`` about
+    the y axis, and the ideal image is projected onto it along the optical
+    axis: normalised coordinates ``(x, y)`` map to ``(x', y')`` with
+    ``(x' w, y' w, w) = T (x, y, 1)``.
+    """
+    cx, sx, cy, sy = np.cos(tau_x), np.sin(tau_x), np.cos(tau_y), np.sin(tau_y)
+    rot_x = np.array([[1.0, 0.0, 0.0], [0.0, cx, sx], [0.0, -sx, cx]])
+    rot_y = np.array([[cy, 0.0, -sy], [0.0, 1.0, 0.0], [sy, 0.0, cy]])
+    rot = rot_y @ rot_x
+    proj_z = np.array([[rot[2, 2], 0.0, -rot[0, 2]], [0.0, rot[2, 2], -rot[1, 2]],
+                       [0.0, 0.0, 1.0]])
+    return proj_z @ rot
+

@@ -4,11 +4,13 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
+from tomorecon.camera.model import CameraModel
 from tomorecon.camera.pinhole import PinholeCamera, _vec
+from tomorecon.camera.polynomial import PolynomialCamera
 from tomorecon.core.checks import check_float, check_int
 from tomorecon.core.display import CompactRepr, shape_text, short_value
 from tomorecon.core.errors import TomoreconError
@@ -16,18 +18,41 @@ from tomorecon.core.errors import TomoreconError
 
 @dataclass(frozen=True, eq=False, repr=False)
 class CameraRig(CompactRepr):
-    """A set of cameras looking at one measurement volume."""
+    """A set of cameras looking at one measurement volume.
 
-    cameras: tuple[PinholeCamera, ...]
+    Attributes
+    ----------
+    cameras : tuple of camera models
+        :class:`PinholeCamera` or :class:`PolynomialCamera`, mixed freely.
+    provenance : dict
+        Where the calibration came from (written by ``tomorecon calibrate`` and
+        ``tomorecon selfcal``): plain values a TOML file can hold.
+    """
+
+    cameras: tuple[CameraModel, ...]
+    provenance: dict = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         cams = tuple(self.cameras)
         if not cams:
             raise TomoreconError("cameras: a rig needs at least one camera")
         for c in cams:
-            if not isinstance(c, PinholeCamera):
-                raise TomoreconError(f"cameras must be PinholeCamera objects, got {type(c)!r}")
+            if not isinstance(c, PinholeCamera | PolynomialCamera):
+                raise TomoreconError(f"cameras must be camera models (PinholeCamera or "
+                                     f"PolynomialCamera), got {type(c)!r}")
         object.__setattr__(self, "cameras", cams)
+        if not isinstance(self.provenance, dict):
+            raise TomoreconError(f"provenance must be a dict, got {type(self.provenance)!r}")
+        object.__setattr__(self, "provenance", dict(self.provenance))
+
+    @property
+    def models(self) -> tuple[str, ...]:
+        """The model of each camera (``"pinhole"`` or ``"polynomial"``)."""
+        return tuple(c.model for c in self.cameras)
+
+    def replace_cameras(self, cameras, **provenance) -> CameraRig:
+        """The same rig with new cameras, its provenance extended by ``provenance``."""
+        return CameraRig(tuple(cameras), {**self.provenance, **provenance})
 
     def __len__(self) -> int:
         return len(self.cameras)
@@ -35,7 +60,7 @@ class CameraRig(CompactRepr):
     def __iter__(self):
         return iter(self.cameras)
 
-    def __getitem__(self, i: int) -> PinholeCamera:
+    def __getitem__(self, i: int) -> CameraModel:
         return self.cameras[i]
 
     @property
@@ -60,22 +85,40 @@ class CameraRig(CompactRepr):
                 ("image_size", size), ("n_pixels", short_value(self.n_pixels))]
 
     def to_dict(self) -> dict:
-        return {"units": {"length": "mm", "angle": "rad", "image": "px"},
-                "cameras": [c.to_dict() for c in self.cameras]}
+        out = {"units": {"length": "mm", "angle": "rad", "image": "px"},
+               "cameras": [c.to_dict() for c in self.cameras]}
+        if self.provenance:
+            out["provenance"] = dict(self.provenance)
+        return out
 
     @classmethod
     def from_dict(cls, data: dict) -> CameraRig:
-        unknown = sorted(set(data) - {"units", "cameras"})
+        unknown = sorted(set(data) - {"units", "cameras", "provenance"})
         if unknown:
             raise TomoreconError(f"rig: unknown key(s) {', '.join(unknown)}; allowed: cameras, "
-                                 f"units")
+                                 f"provenance, units")
         units = data.get("units", {"length": "mm", "angle": "rad", "image": "px"})
         expected = {"length": "mm", "angle": "rad", "image": "px"}
         for key, unit in units.items():
             if expected.get(key) != unit:
                 raise TomoreconError(f"rig: units.{key} must be {expected.get(key, '(none)')!r}, "
                                      f"got {unit!r}")
-        return cls(tuple(PinholeCamera.from_dict(c) for c in data.get("cameras", [])))
+        prov = data.get("provenance", {})
+        if not isinstance(prov, dict):
+            raise TomoreconError(f"rig: provenance must be a table, got {prov!r}")
+        return cls(tuple(camera_from_dict(c) for c in data.get("cameras", [])), prov)
+
+
+def camera_from_dict(data: dict) -> CameraModel:
+    """A camera model from its ``to_dict`` form; ``model`` names it (default ``"pinhole"``)."""
+    if not isinstance(data, dict):
+        raise TomoreconError(f"camera: expected a table, got {data!r}")
+    kind = data.get("model", "pinhole")
+    if kind == "pinhole":
+        return PinholeCamera.from_dict(data)
+    if kind == "polynomial":
+        return PolynomialCamera.from_dict(data)
+    raise TomoreconError(f"camera: model must be 'pinhole' or 'polynomial', got {kind!r}")
 
 def _ring_positions(target: np.ndarray, distance: float, tilt_deg: float,
                     azimuths_deg: Sequence[float]) -> list[np.ndarray]:
