@@ -15,7 +15,7 @@ import dataclasses
 import numpy as np
 import pytest
 
-from tomorecon.camera import CameraRig, PinholeCamera
+from tomorecon.camera import CameraRig, PinholeCamera, PolynomialCamera
 from tomorecon.core import TomoreconError
 from tomorecon.core.threads import using_threads
 from tomorecon.geometry import VoxelGrid, cylinder_region
@@ -46,6 +46,20 @@ def _distorted_rig(size=(48, 40)):
     return CameraRig(tuple(cams))
 
 
+def _tilted_rig(size=(48, 40)):
+    taus = [(0.04, -0.03), (-0.05, 0.02), (0.0, 0.06), (0.03, 0.0)]
+    return CameraRig(tuple(dataclasses.replace(c, tilt=t)
+                           for c, t in zip(_distorted_rig(size), taus, strict=True)))
+
+
+def _polynomial_rig(size=(48, 40)):
+    """Soloff polynomials fitted to the distorted rig over the test volume (5 Z levels)."""
+    g = np.stack(np.meshgrid(np.linspace(-1.6, 1.6, 9), np.linspace(-1.6, 1.6, 9),
+                             np.linspace(-0.7, 0.7, 5), indexing="ij"), -1).reshape(-1, 3)
+    return CameraRig(tuple(PolynomialCamera.fit(g, c.project(g), c.image_size, name=c.name)
+                           for c in _distorted_rig(size)))
+
+
 def _scene(rig, grid, n_particles, seed, footprint="box", threshold=3.0):
     rng = np.random.default_rng(seed)
     lo, hi = grid.bounds
@@ -69,6 +83,13 @@ CASES = {
     "distorted-gaussian": lambda: (_distorted_rig(), VoxelGrid.from_bounds(
         (-1.5, -1.5, -0.6), (1.5, 1.5, 0.6), 0.1), "gaussian"),
     "cylinder": lambda: (_distorted_rig((40, 40)), VoxelGrid.from_bounds(
+        (-1.5, -1.5, -0.6), (1.5, 1.5, 0.6), 0.1,
+        region=cylinder_region(1.2, 1.2)), "box"),
+    "tilted-box": lambda: (_tilted_rig(), VoxelGrid.from_bounds(
+        (-1.5, -1.5, -0.6), (1.5, 1.5, 0.6), 0.1), "box"),
+    "polynomial-gaussian": lambda: (_polynomial_rig(), VoxelGrid.from_bounds(
+        (-1.5, -1.5, -0.6), (1.5, 1.5, 0.6), 0.1), "gaussian"),
+    "polynomial-cylinder": lambda: (_polynomial_rig((40, 40)), VoxelGrid.from_bounds(
         (-1.5, -1.5, -0.6), (1.5, 1.5, 0.6), 0.1,
         region=cylinder_region(1.2, 1.2)), "box"),
 }
@@ -132,13 +153,24 @@ def test_stored_reduced_weights_are_the_full_matrix_reduced(name):
     assert np.sqrt(D.multiply(D).sum() / A.multiply(A).sum()) < 1e-4
 
 
-def test_compiled_projection_is_opencvs_model():
-    rig = _distorted_rig()
+@pytest.mark.parametrize("make", [_distorted_rig, _tilted_rig, _polynomial_rig])
+def test_compiled_projection_is_the_camera_model(make):
+    """Pinhole (distorted, tilted) and polynomial: the kernel row evaluates each model.
+
+    The numpy models are themselves held to ``cv2.projectPoints`` (tests/camera).
+    """
+    rig = make()
     pts = np.random.default_rng(0).uniform(-3, 3, (2000, 3))
     params, _ = K.camera_table(rig)
     for c, cam in enumerate(rig):
         np.testing.assert_allclose(K.project_points(params[c], pts), cam.project(pts),
                                    rtol=0, atol=1e-9)
+
+
+def test_kernel_polynomial_terms_are_the_models():
+    from tomorecon.camera.polynomial import TERMS
+
+    assert tuple(K.POLYNOMIAL_TERMS) == tuple(TERMS)
 
 
 def test_compiled_footprints_are_the_numpy_builders():

@@ -7,9 +7,10 @@ projections. Each kernel has a plain numpy counterpart it is tested against
 (:mod:`tomorecon.projection.weights` builds the same footprints with numpy and
 OpenCV's camera model; ``tests/projection/test_kernels.py`` holds both to it).
 
-Camera parameters travel as one float64 row per camera (:func:`camera_table`):
-the rotation (9, row-major), the translation (3), ``fx, fy, cx, cy`` and the
-distortion ``k1, k2, p1, p2, k3``. Footprint kinds are ``BOX`` and ``GAUSSIAN``.
+Camera parameters travel as one float64 row per camera (:func:`camera_table`),
+for either model: the pinhole (rotation, translation, intrinsics, distortion,
+Scheimpflug tilt) or the polynomial (normalisation and 2 x 19 coefficients).
+Footprint kinds are ``BOX`` and ``GAUSSIAN``.
 
 Every parallel loop that accumulates splits its work into :data:`N_PARTS`
 fixed parts, whatever the thread count, so results never depend on it.
@@ -38,34 +39,90 @@ _jit = nb.njit(cache=True, fastmath=False, nogil=True)
 _pjit = nb.njit(cache=True, fastmath=False, nogil=True, parallel=True)
 
 
+#: Length of a camera's parameter row (:func:`camera_table`).
+CAMERA_ROW = 64
+PINHOLE, POLYNOMIAL = 0, 1
+#: The monomials ``_project_polynomial`` evaluates, in its order (a test holds it
+#: to :data:`tomorecon.camera.polynomial.TERMS`).
+POLYNOMIAL_TERMS = ((0, 0, 0), (1, 0, 0), (0, 1, 0), (0, 0, 1), (2, 0, 0), (1, 1, 0), (0, 2, 0),
+                    (1, 0, 1), (0, 1, 1), (0, 0, 2), (3, 0, 0), (2, 1, 0), (1, 2, 0), (0, 3, 0),
+                    (2, 0, 1), (1, 1, 1), (0, 2, 1), (1, 0, 2), (0, 1, 2))
+
+
 def camera_table(rig) -> tuple[np.ndarray, np.ndarray]:
-    """``(params, sizes)`` of a rig: params (C, 21) float64, sizes (C, 2) int64 (width, height)."""
+    """``(params, sizes)`` of a rig: params (C, 64) float64, sizes (C, 2) int64 (width, height).
+
+    Row layout. ``[0]`` the model (0 pinhole, 1 polynomial). Pinhole: ``[1:10]``
+    the rotation (row-major), ``[10:13]`` the translation, ``[13:17]`` ``fx, fy,
+    cx, cy``, ``[17:22]`` ``k1, k2, p1, p2, k3``, ``[22:31]`` OpenCV's tilt
+    matrix (row-major), ``[31]`` 1 if tilted. Polynomial: ``[1:4]`` the origin,
+    ``[4:7]`` the inverse scale, ``[7:26]`` and ``[26:45]`` the coefficients of
+    u and v in :data:`POLYNOMIAL_TERMS` order.
+    """
     rows, sizes = [], []
     for cam in rig:
-        (fx, fy), (cx, cy) = cam.focal_px, cam.principal_point
-        rows.append(np.concatenate([np.asarray(cam.R, float).ravel(),
-                                    np.asarray(cam.tvec, float),
-                                    [fx, fy, cx, cy], np.asarray(cam.distortion, float)]))
+        row = np.zeros(CAMERA_ROW)
+        if cam.model == "pinhole":
+            (fx, fy), (cx, cy) = cam.focal_px, cam.principal_point
+            row[0] = PINHOLE
+            row[1:10] = np.asarray(cam.R, float).ravel()
+            row[10:13] = cam.tvec
+            row[13:17] = (fx, fy, cx, cy)
+            row[17:22] = cam.distortion
+            row[22:31] = cam.tilt_matrix.ravel()
+            row[31] = 1.0 if cam.tilted else 0.0
+        elif cam.model == "polynomial":
+            row[0] = POLYNOMIAL
+            row[1:4] = cam.origin
+            row[4:7] = 1.0 / cam.scale
+            row[7:26] = cam.coefficients[0]
+            row[26:45] = cam.coefficients[1]
+        else:
+            raise TypeError(f"unknown camera model {cam.model!r}")
+        rows.append(row)
         sizes.append((cam.width, cam.height))
     return np.array(rows, dtype=np.float64), np.array(sizes, dtype=np.int64)
 
 
 @_jit
+def _project_polynomial(cam, X, Y, Z):
+    x = (X - cam[1]) * cam[4]
+    y = (Y - cam[2]) * cam[5]
+    z = (Z - cam[3]) * cam[6]
+    x2, y2, z2 = x * x, y * y, z * z
+    m = (1.0, x, y, z, x2, x * y, y2, x * z, y * z, z2,
+         x2 * x, x2 * y, x * y2, y2 * y, x2 * z, x * y * z, y2 * z, x * z2, y * z2)
+    u = 0.0
+    v = 0.0
+    for j in range(19):
+        u += cam[7 + j] * m[j]
+        v += cam[26 + j] * m[j]
+    return u, v
+
+
+@_jit
 def _project(cam, X, Y, Z):
     """Pixel coordinates ``(u, v)`` of one world point; NaN at or behind the camera."""
-    xc = cam[0] * X + cam[1] * Y + cam[2] * Z + cam[9]
-    yc = cam[3] * X + cam[4] * Y + cam[5] * Z + cam[10]
-    zc = cam[6] * X + cam[7] * Y + cam[8] * Z + cam[11]
+    if cam[0] == POLYNOMIAL:
+        return _project_polynomial(cam, X, Y, Z)
+    xc = cam[1] * X + cam[2] * Y + cam[3] * Z + cam[10]
+    yc = cam[4] * X + cam[5] * Y + cam[6] * Z + cam[11]
+    zc = cam[7] * X + cam[8] * Y + cam[9] * Z + cam[12]
     if not zc > 0.0:
         return np.nan, np.nan
     x = xc / zc
     y = yc / zc
-    k1, k2, p1, p2, k3 = cam[16], cam[17], cam[18], cam[19], cam[20]
+    k1, k2, p1, p2, k3 = cam[17], cam[18], cam[19], cam[20], cam[21]
     r2 = x * x + y * y
     radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
     xd = x * radial + 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x)
     yd = y * radial + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y
-    return cam[12] * xd + cam[14], cam[13] * yd + cam[15]
+    if cam[31] != 0.0:
+        w = cam[28] * xd + cam[29] * yd + cam[30]
+        xt = (cam[22] * xd + cam[23] * yd + cam[24]) / w
+        yd = (cam[25] * xd + cam[26] * yd + cam[27]) / w
+        xd = xt
+    return cam[13] * xd + cam[15], cam[14] * yd + cam[16]
 
 
 @_pjit

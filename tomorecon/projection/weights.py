@@ -44,7 +44,6 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.special import erf
 
-from tomorecon.camera.pinhole import project_points
 from tomorecon.camera.rig import CameraRig
 from tomorecon.core.checks import check_int
 from tomorecon.core.errors import TomoreconError
@@ -210,7 +209,7 @@ def _footprints(cam, X: np.ndarray, s: float, footprint: str):
     k = X.shape[0]
     pts = np.concatenate([X] + [X + d for d in
                                 (np.eye(3) * s / 2).tolist() + (-np.eye(3) * s / 2).tolist()])
-    uv = project_points(cam, pts).reshape(7, k, 2)
+    uv = cam.project(pts).reshape(7, k, 2)
     center = uv[0]
     J = (uv[1:4] - uv[4:7]) / s  # (3, k, 2): d(u, v)/d(x, y, z)
     sd = s * np.sqrt((J**2).sum(axis=0) / 12.0)  # (k, 2)

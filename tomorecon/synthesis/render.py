@@ -70,7 +70,9 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.special import ndtr
 
+from tomorecon.camera.model import CameraModel
 from tomorecon.camera.pinhole import PinholeCamera
+from tomorecon.camera.polynomial import PolynomialCamera
 from tomorecon.camera.rig import CameraRig
 from tomorecon.core import progress
 from tomorecon.core.checks import RNGLike, as_generator, check_float, check_int
@@ -133,17 +135,17 @@ class RenderedImage(CompactRepr):
                     "bit_depth", "saturated_fraction")
 
 
-def _cameras(rig: object) -> tuple[PinholeCamera, ...]:
-    if isinstance(rig, PinholeCamera):
+def _cameras(rig: object) -> tuple[CameraModel, ...]:
+    if isinstance(rig, PinholeCamera | PolynomialCamera):
         return (rig,)
     if isinstance(rig, CameraRig):
         return rig.cameras
     if isinstance(rig, Iterable):
         cams = tuple(rig)
-        if cams and all(isinstance(c, PinholeCamera) for c in cams):
+        if cams and all(isinstance(c, PinholeCamera | PolynomialCamera) for c in cams):
             return cams
-    raise TypeError(f"rig must be a CameraRig, a PinholeCamera or a non-empty sequence of "
-                    f"PinholeCamera, got {type(rig).__name__}")
+    raise TypeError(f"rig must be a CameraRig, a camera model (PinholeCamera or "
+                    f"PolynomialCamera) or a non-empty sequence of them, got {type(rig).__name__}")
 
 
 def _axis_weights(centre: np.ndarray, first: np.ndarray, n_win: int,
@@ -197,7 +199,7 @@ def _render_signal(uv: np.ndarray, intensities: np.ndarray, shape: tuple[int, in
     return flat.reshape(ph, pw)[pad:pad + height, pad:pad + width].copy()
 
 
-def render_memory(rig: CameraRig | PinholeCamera | Iterable[PinholeCamera], n_particles: int,
+def render_memory(rig: CameraRig | CameraModel | Iterable[CameraModel], n_particles: int,
                   diameter_px: float = 3.0, bit_depth: int = 16) -> float:
     """Estimated peak memory, bytes, of :func:`render_images`.
 
@@ -219,7 +221,7 @@ def render_memory(rig: CameraRig | PinholeCamera | Iterable[PinholeCamera], n_pa
             + 32.0 * min(_CHUNK_ENTRIES, max(n_particles, 1) * window))
 
 
-def render_images(rig: CameraRig | PinholeCamera | Iterable[PinholeCamera],
+def render_images(rig: CameraRig | CameraModel | Iterable[CameraModel],
                   particles: Particles, *, diameter_px: float = 3.0, background: float = 0.0,
                   read_noise: float = 0.0, shot_noise: bool = False, gain: float = 1.0,
                   bit_depth: int = 16, full_scale: float | None = None,
@@ -233,7 +235,7 @@ def render_images(rig: CameraRig | PinholeCamera | Iterable[PinholeCamera],
 
     Parameters
     ----------
-    rig : CameraRig, PinholeCamera or sequence of PinholeCamera
+    rig : CameraRig, a camera model or a sequence of camera models
     particles : Particles
         Positions (N, 3) mm and intensities (N,), each intensity the total
         signal of the particle in every camera, counts.

@@ -88,18 +88,19 @@ def _check_title(title: object) -> str | None:
 
 
 def _check_rig(rig: object) -> list:
-    """The cameras of a CameraRig (or of a sequence of PinholeCamera)."""
+    """The cameras of a CameraRig (or of a sequence of camera models)."""
     if rig is None:
         return []
     try:
         cams = list(rig)  # type: ignore[call-overload]
     except TypeError:
-        raise TomoreconError(f"rig must be a CameraRig or a sequence of PinholeCamera, "
+        raise TomoreconError(f"rig must be a CameraRig or a sequence of camera models, "
                              f"got {type(rig).__name__}") from None
     for cam in cams:
         if not all(hasattr(cam, a) for a in ("back_project", "center", "optical_axis",
                                               "width", "height", "name")):
-            raise TomoreconError(f"rig must hold PinholeCamera objects, got {type(cam).__name__}")
+            raise TomoreconError(f"rig must hold camera models (PinholeCamera, PolynomialCamera), "
+                                 f"got {type(cam).__name__}")
     return cams
 
 
@@ -198,7 +199,7 @@ def frustum_corners(camera, length: float) -> np.ndarray:
 
     Parameters
     ----------
-    camera : PinholeCamera
+    camera : camera model
     length : float
         Depth of the pyramid's base along the optical axis, mm.
 
