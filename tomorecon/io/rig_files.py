@@ -3,11 +3,23 @@
 File format
 -----------
 The file holds :meth:`CameraRig.to_dict <tomorecon.camera.CameraRig.to_dict>`:
-a ``units`` table (``length = "mm"``, ``angle = "rad"``, ``image = "px"``) and
-one ``cameras`` entry per camera with the keys of
-:meth:`PinholeCamera.to_dict <tomorecon.camera.PinholeCamera.to_dict>`
-(``name``, ``image_size_px``, ``focal_length_px``, ``principal_point_px``,
-``pixel_pitch_mm``, ``rvec_rad``, ``tvec_mm``, ``distortion``). In TOML::
+a ``units`` table (``length = "mm"``, ``angle = "rad"``, ``image = "px"``),
+one ``cameras`` entry per camera, and an optional ``provenance`` table (how
+the rig was calibrated). A camera's ``model`` key names its model (default
+``"pinhole"``):
+
+* ``model = "pinhole"``: the keys of :meth:`PinholeCamera.to_dict
+  <tomorecon.camera.PinholeCamera.to_dict>` (``name``, ``image_size_px``,
+  ``focal_length_px``, ``principal_point_px``, ``pixel_pitch_mm``,
+  ``rvec_rad``, ``tvec_mm``, ``distortion`` = ``k1, k2, p1, p2, k3``, and
+  ``tilt_rad`` = ``tau_x, tau_y`` for a Scheimpflug lens);
+* ``model = "polynomial"``: the keys of :meth:`PolynomialCamera.to_dict
+  <tomorecon.camera.PolynomialCamera.to_dict>` (``name``, ``image_size_px``,
+  ``pixel_pitch_mm``, ``origin_mm`` and ``scale_mm``, the normalisation
+  ``(X - origin) / scale``, ``terms``, the 19 monomials' names, and ``u_px``,
+  ``v_px``, their coefficients).
+
+In TOML::
 
     # tomorecon camera rig. Units: lengths in mm, angles in rad, image sizes and ...
     [units]
