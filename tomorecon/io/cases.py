@@ -46,6 +46,17 @@ A case file (see ``data_synth/*.toml``)::
     method = "smart"
     n_sweeps = 50
     zero_threshold = 6             # counts above background
+
+    # optional: the rig the reconstruction uses differs from the true rig above,
+    # which renders the images; one entry per camera in each list (omitted: none)
+    [calibration_error]
+    rotation_deg = [[0, 0.01, 0], [0, 0, 0], [-0.01, 0, 0], [0, 0, 0.05]]  # about the
+                                   # camera's own x, y, z axes (x along image rows' u)
+    translation_mm = [[0, 0, 0], [0.05, 0, 0], [0, 0, 0], [0, 0, 0]]  # camera centre, world
+    focal_pct = [0, 0.1, 0, 0]     # both focal lengths scaled by 1 + focal_pct / 100
+    principal_point_px = [[0, 0], [0, 0], [0.5, 0], [0, 0]]
+    # or instead of the lists: standard deviations of a normal draw per component
+    # random = { rotation_deg = 0.01, translation_mm = 0.05, focal_pct = 0.1, seed = 1 }
 """
 
 from __future__ import annotations
@@ -57,6 +68,7 @@ from tomorecon.core.errors import TomoreconError
 from tomorecon.io.units import parse_number, parse_quantity, parse_vector
 from tomorecon.solvers.config import ReconstructionConfig
 from tomorecon.synthesis.case import (
+    CalibrationErrorConfig,
     CaseConfig,
     FlowConfig,
     ImagingConfig,
@@ -270,6 +282,49 @@ def _reconstruction(sec: _Section) -> ReconstructionConfig:
     return cfg
 
 
+_CALIBRATION_ERROR_KEYS = {"rotation_deg": 3, "translation_mm": 3, "focal_pct": 1,
+                           "principal_point_px": 2}
+
+
+def _calibration_error(sec: _Section, n_cameras: int) -> CalibrationErrorConfig:
+    """``[calibration_error]``: per-camera lists of plain numbers, or ``random``."""
+    kw: dict = {}
+    for key, width in _CALIBRATION_ERROR_KEYS.items():
+        if not sec.has(key):
+            continue
+        rows = sec.get(key)
+        name = sec.key(key)
+        if not isinstance(rows, list):
+            raise TomoreconError(f"{name}: expected a list with one entry per camera")
+        if len(rows) != n_cameras:
+            raise TomoreconError(f"{name}: expected {n_cameras} entries (one per camera), got "
+                                 f"{len(rows)}")
+        out = []
+        for c, row in enumerate(rows):
+            if width == 1:
+                out.append(parse_number(f"{name}[{c}]", row))
+                continue
+            if not (isinstance(row, list) and len(row) == width):
+                raise TomoreconError(f"{name}[{c}]: expected {width} numbers")
+            out.append(tuple(parse_number(f"{name}[{c}][{i}]", v) for i, v in enumerate(row)))
+        kw[key] = tuple(out)
+    if sec.has("random"):
+        if kw:
+            raise TomoreconError(f"{sec.key('random')}: give either random or the per-camera "
+                                 f"lists ({', '.join(kw)}), not both")
+        rnd = _Section(sec.get("random"), sec.key("random"))
+        table = {}
+        for key in _CALIBRATION_ERROR_KEYS:
+            if rnd.has(key):
+                table[key] = parse_number(rnd.key(key), rnd.get(key), minimum=0)
+        table["seed"] = parse_number(rnd.key("seed"), rnd.get("seed", 0), minimum=0,
+                                     integer=True)
+        rnd.done()
+        kw["random"] = table
+    sec.done()
+    return CalibrationErrorConfig(**kw)
+
+
 def parse_case(data: dict, base: str | Path = ".") -> CaseConfig:
     """A :class:`CaseConfig` from the parsed TOML table; ``base`` resolves mesh files."""
     top = _Section(data, "")
@@ -282,10 +337,15 @@ def parse_case(data: dict, base: str | Path = ".") -> CaseConfig:
     for sec_name in ("rig", "volume", "seeding", "imaging", "flow", "reconstruction"):
         sections[sec_name] = _Section(top.get(sec_name, {}, required=sec_name in
                                               ("rig", "volume")), sec_name)
-    top.done()
+    error_sec = (_Section(top.get("calibration_error"), "calibration_error")
+                 if top.has("calibration_error") else None)
+    top.done({"calibration_error"})
+    rig = _rig(sections["rig"])
     return CaseConfig(
         name=name, seed=seed, description=str(description),
-        rig=_rig(sections["rig"]), volume=_volume(sections["volume"], Path(base)),
+        calibration_error=(None if error_sec is None
+                           else _calibration_error(error_sec, rig.camera_count)),
+        rig=rig, volume=_volume(sections["volume"], Path(base)),
         seeding=_seeding(sections["seeding"]) if sections["seeding"].data else SeedingConfig(),
         imaging=_imaging(sections["imaging"]),
         flow=_flow(sections["flow"]),

@@ -11,12 +11,14 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import ClassVar
 
 import numpy as np
 from scipy.special import erf
 
 from tomorecon.camera.rig import CameraRig, circular_rig, inline_rig
 from tomorecon.core import progress
+from tomorecon.core.checks import RNGLike
 from tomorecon.core.display import CompactRepr, shape_text, short_value
 from tomorecon.core.errors import TomoreconError
 from tomorecon.core.memory import check_memory, format_count
@@ -37,6 +39,11 @@ class RigConfig(CompactRepr):
 
     def _camera_count(self) -> int:
         return {"inline": len(self.angles), "cross": 4}.get(self.arrangement, self.n_cameras)
+
+    @property
+    def camera_count(self) -> int:
+        """How many cameras the rig has (4 for a cross, one per angle inline)."""
+        return self._camera_count()
 
     def _repr_items(self) -> list[tuple[str, str]]:
         items = [("arrangement", short_value(self.arrangement)),
@@ -117,8 +124,139 @@ class FlowConfig(CompactRepr):
 
 
 @dataclass(frozen=True, repr=False)
+class CalibrationErrorConfig(CompactRepr):
+    """How the rig used for reconstruction differs from the rig that renders the images.
+
+    The case's ``[rig]`` is the true rig: it renders the images. The rig the
+    reconstruction uses is the true one with, per camera ``c``:
+
+    * ``rotation_deg[c] = (a, b, g)``: a rotation of the camera about its own
+      centre, about its own x, y and z axes (x along image columns, y along
+      rows, z the optical axis), degrees, applied as ``R_x(a) R_y(b) R_z(g)``
+      on the camera side (``R' = dR R``);
+    * ``translation_mm[c]``: a displacement of the camera centre, world mm;
+    * ``focal_pct[c]``: both focal lengths scaled by ``1 + focal_pct / 100``;
+    * ``principal_point_px[c]``: a shift of the principal point, px.
+
+    ``random`` (a dict of standard deviations ``rotation_deg``,
+    ``translation_mm``, ``focal_pct``, ``principal_point_px`` and a ``seed``)
+    draws every component from a normal distribution instead; it excludes the
+    explicit lists. Empty tuples mean no error of that kind.
+    """
+
+    rotation_deg: tuple = ()
+    translation_mm: tuple = ()
+    focal_pct: tuple = ()
+    principal_point_px: tuple = ()
+    random: dict | None = None
+
+    _KEYS: ClassVar[dict[str, int]] = {"rotation_deg": 3, "translation_mm": 3, "focal_pct": 1,
+                                       "principal_point_px": 2}
+
+    def __post_init__(self) -> None:
+        for key, width in self._KEYS.items():
+            rows = getattr(self, key)
+            if not isinstance(rows, list | tuple):
+                raise TomoreconError(f"calibration_error.{key}: expected a list, one entry per "
+                                     f"camera, got {rows!r}")
+            out = []
+            for c, row in enumerate(rows):
+                arr = np.asarray(row, dtype=np.float64).reshape(-1)
+                if arr.shape != (width,) or not np.all(np.isfinite(arr)):
+                    what = "a number" if width == 1 else f"{width} numbers"
+                    raise TomoreconError(f"calibration_error.{key}[{c}]: expected {what}, got "
+                                         f"{row!r}")
+                out.append(float(arr[0]) if width == 1 else tuple(arr.tolist()))
+            object.__setattr__(self, key, tuple(out))
+        if self.random is not None:
+            if any(getattr(self, k) for k in self._KEYS):
+                raise TomoreconError("calibration_error.random: give either random or the "
+                                     "per-camera lists, not both")
+            allowed = {*self._KEYS, "seed"}
+            extra = sorted(set(self.random) - allowed)
+            if extra:
+                raise TomoreconError(f"calibration_error.random.{extra[0]}: unknown key; "
+                                     f"allowed: {', '.join(sorted(allowed))}")
+            for k, v in self.random.items():
+                if isinstance(v, bool) or not isinstance(v, int | float) or not v >= 0 \
+                        or not math.isfinite(v) or (k == "seed" and not isinstance(v, int)):
+                    what = "an integer >= 0" if k == "seed" else "a number >= 0"
+                    raise TomoreconError(f"calibration_error.random.{k}: expected {what}, "
+                                         f"got {v!r}")
+
+    def check_cameras(self, n_cameras: int) -> None:
+        """Every per-camera list must have one entry per camera."""
+        for key in self._KEYS:
+            rows = getattr(self, key)
+            if rows and len(rows) != n_cameras:
+                raise TomoreconError(f"calibration_error.{key}: expected {n_cameras} entries "
+                                     f"(one per camera), got {len(rows)}")
+
+    def per_camera(self, n_cameras: int) -> dict[str, np.ndarray]:
+        """The error of every camera: arrays ``(n_cameras, width)`` by key (drawn if random)."""
+        self.check_cameras(n_cameras)
+        if self.random is not None:
+            gen = np.random.default_rng(int(self.random.get("seed", 0)))
+            return {k: gen.normal(0.0, float(self.random.get(k, 0.0)), (n_cameras, w))
+                    for k, w in self._KEYS.items()}
+        return {k: (np.asarray(getattr(self, k), float).reshape(n_cameras, w)
+                    if getattr(self, k) else np.zeros((n_cameras, w)))
+                for k, w in self._KEYS.items()}
+
+    def apply(self, rig: CameraRig) -> CameraRig:
+        """The rig the reconstruction uses: ``rig`` (the true one) with this error."""
+        from dataclasses import replace
+
+        err = self.per_camera(len(rig))
+        cams = []
+        for c, cam in enumerate(rig):
+            a, b, g = np.radians(err["rotation_deg"][c])
+            dR = _rot_x(a) @ _rot_y(b) @ _rot_z(g)
+            R = dR @ cam.R
+            center = np.asarray(cam.center) + err["translation_mm"][c]
+            scale = 1.0 + err["focal_pct"][c][0] / 100.0
+            pp = np.asarray(cam.principal_point) + err["principal_point_px"][c]
+            cams.append(replace(cam, rvec=_rodrigues(R), tvec=-R @ center,
+                                focal_px=(cam.focal_px[0] * scale, cam.focal_px[1] * scale),
+                                principal_point=(float(pp[0]), float(pp[1]))))
+        return replace(rig, cameras=tuple(cams))
+
+    def _repr_items(self) -> list[tuple[str, str]]:
+        if self.random is not None:
+            return [("random", short_value(self.random))]
+        return [(k, short_value(len(getattr(self, k)))) for k in self._KEYS
+                if getattr(self, k)]
+
+
+def _rot_x(a: float) -> np.ndarray:
+    c, s = math.cos(a), math.sin(a)
+    return np.array([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]])
+
+
+def _rot_y(a: float) -> np.ndarray:
+    c, s = math.cos(a), math.sin(a)
+    return np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
+
+
+def _rot_z(a: float) -> np.ndarray:
+    c, s = math.cos(a), math.sin(a)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def _rodrigues(R: np.ndarray) -> np.ndarray:
+    """The rotation vector of a rotation matrix (the inverse of Rodrigues' formula)."""
+    from scipy.spatial.transform import Rotation
+
+    return Rotation.from_matrix(R).as_rotvec()
+
+
+@dataclass(frozen=True, repr=False)
 class CaseConfig(CompactRepr):
-    """A synthetic experiment. Internal units: mm, s, degrees, pixels, counts."""
+    """A synthetic experiment. Internal units: mm, s, degrees, pixels, counts.
+
+    ``calibration_error``, when given, makes the rig the reconstruction uses
+    differ from the true rig ``rig`` builds (see :class:`CalibrationErrorConfig`).
+    """
 
     name: str
     seed: int
@@ -129,6 +267,11 @@ class CaseConfig(CompactRepr):
     flow: FlowConfig
     reconstruction: ReconstructionConfig
     description: str = ""
+    calibration_error: CalibrationErrorConfig | None = None
+
+    def __post_init__(self) -> None:
+        if self.calibration_error is not None:
+            self.calibration_error.check_cameras(self.rig.camera_count)
 
     @property
     def zero_threshold(self) -> float:
@@ -151,12 +294,24 @@ class CaseConfig(CompactRepr):
                         f"{shape_text(rig.image_size)} px"),
                 ("volume", f"{size} mm {vol.region}, voxel {short_value(vol.voxel_size)} mm"),
                 ("seeding", seeding), ("flow", short_value(self.flow.kind, 16)),
-                ("method", short_value(self.reconstruction.method, 16))]
+                ("method", short_value(self.reconstruction.method, 16))] + (
+            [] if self.calibration_error is None else [("calibration_error", "yes")])
 
 
 @dataclass(frozen=True, eq=False, repr=False)
 class SyntheticExperiment(CompactRepr):
-    """Everything :func:`run_case` computes for a case (two frames)."""
+    """Everything :func:`run_case` computes for a case (two frames).
+
+    ``rig`` is the rig the reconstruction uses; ``true_rig`` the one that
+    rendered the images (the same object unless the case declares a
+    ``calibration_error``). ``calibration_disparity`` then holds, per camera,
+    the RMS and max over the volume of ``|project_true(X) - project_used(X)|``,
+    px (:func:`tomorecon.camera.selfcal.projection_disparity`), and
+    ``calibration_shift_mm`` the largest displacement of a point triangulated
+    with the used rig from perfect detections of the true one (the part of the
+    error common to all cameras, which moves the reconstruction as a whole and
+    which self-calibration cannot see).
+    """
 
     case: CaseConfig
     rig: CameraRig
@@ -165,6 +320,13 @@ class SyntheticExperiment(CompactRepr):
     images: tuple  # (list of RenderedImage, list of RenderedImage)
     volumes: tuple  # (true volume t0, true volume t0 + dt), arrays of grid.shape
     sigma_voxels: float
+    true_rig: CameraRig | None = None
+    calibration_disparity: dict | None = None  # {"rms_px": [...], "max_px": [...]}
+    calibration_shift_mm: float | None = None
+
+    def __post_init__(self) -> None:
+        if self.true_rig is None:
+            object.__setattr__(self, "true_rig", self.rig)
 
     @property
     def ppp(self) -> list[float]:
@@ -174,6 +336,32 @@ class SyntheticExperiment(CompactRepr):
     def source_density(self) -> list[float]:
         return [r.source_density for r in self.images[0]]
 
+    def with_rig(self, rig: CameraRig) -> SyntheticExperiment:
+        """The same images, to be reconstructed with ``rig`` (a calibration read from a file).
+
+        The rig must have the case's cameras: as many, with the same image
+        sizes, in the same order. ``calibration_disparity`` and
+        ``calibration_shift_mm`` are recomputed against the true rig, so a
+        report says how far the given calibration is from the truth.
+        """
+        if not isinstance(rig, CameraRig):
+            raise TypeError(f"rig must be a CameraRig, got {type(rig).__name__}")
+        true = self.true_rig
+        if len(rig) != len(true):
+            raise TomoreconError(f"rig: has {len(rig)} cameras, the case's images come from "
+                                 f"{len(true)}")
+        for c, (mine, theirs) in enumerate(zip(rig, true, strict=True)):
+            if mine.image_size != theirs.image_size:
+                raise TomoreconError(
+                    f"rig: camera {c} ({mine.name!r}) has images of {mine.width} x "
+                    f"{mine.height} px, the case's camera {c} ({theirs.name!r}) records "
+                    f"{theirs.width} x {theirs.height}")
+        from dataclasses import replace
+
+        disparity, shift = calibration_disparity(true, rig, self.grid)
+        return replace(self, rig=rig, calibration_disparity=disparity,
+                       calibration_shift_mm=shift)
+
     def _repr_items(self) -> list[tuple[str, str]]:
         return [("case", short_value(self.case.name, 24)),
                 ("cameras", str(len(self.rig))),
@@ -181,12 +369,21 @@ class SyntheticExperiment(CompactRepr):
                 ("particles", short_value(self.particles[0].n)),
                 ("ppp", short_value(float(np.mean(self.ppp)))),
                 ("source_density", short_value(float(np.mean(self.source_density)))),
-                ("sigma_voxels", short_value(self.sigma_voxels))]
+                ("sigma_voxels", short_value(self.sigma_voxels))] + (
+            [] if self.calibration_disparity is None else
+            [("disparity_rms_px", short_value(self.calibration_disparity["rms_px"])),
+             ("disparity_max_px", short_value(self.calibration_disparity["max_px"]))])
 
 
 def world_pixel_size(rig: CameraRig, point: np.ndarray) -> float:
-    """Mean size in mm of one pixel's footprint at ``point`` over the cameras."""
-    sizes = [cam.pixel_pitch * float(cam.depth(point)[0]) / cam.focal_length for cam in rig]
+    """Mean size in mm of one pixel's footprint at ``point`` over the cameras.
+
+    From each camera's Jacobian there
+    (:meth:`~tomorecon.camera.model.CameraModelBase.pixel_size_at`),
+    so any camera model; for an untilted, undistorted pinhole it is
+    ``pixel_pitch * depth / focal_length`` at the image centre.
+    """
+    sizes = [float(cam.pixel_size_at(np.asarray(point, float))[0]) for cam in rig]
     return float(np.mean(sizes))
 
 
@@ -546,7 +743,7 @@ def run_case(case: CaseConfig, *, max_memory: int | None = None) -> SyntheticExp
     from tomorecon.synthesis.render import render_images
 
     grid = case.volume.build()
-    rig = case.rig.build(grid.center)
+    rig = case.rig.build(grid.center)  # the true rig: it renders the images
     n_est = _n_particles(case, rig)
     sizes = sorted({f"{cam.width} x {cam.height}" for cam in rig})
     check_memory(_case_memory(case, grid, rig), f"synthesising case {case.name!r}", max_memory,
@@ -587,12 +784,114 @@ def run_case(case: CaseConfig, *, max_memory: int | None = None) -> SyntheticExp
     vols = tuple(true_volume(grid, p.positions, p.intensities, sigma_mm,
                              progress_name=f"true volume frame {f}")
                  for f, p in enumerate((p0, p1)))
-    return SyntheticExperiment(case, rig, grid, (p0, p1), (imgs0, imgs1), vols,
-                               sigma_mm / grid.voxel_size)
+    used, disparity, shift = _used_rig(case, rig, grid)
+    return SyntheticExperiment(case, used, grid, (p0, p1), (imgs0, imgs1), vols,
+                               sigma_mm / grid.voxel_size, rig, disparity, shift)
+
+
+def used_rig(case: CaseConfig, true_rig: CameraRig | None = None) -> CameraRig:
+    """The rig a case's reconstruction uses: the true rig with its ``calibration_error``.
+
+    ``true_rig`` defaults to the case's own (``case.rig.build``, at the volume's
+    centre).
+    """
+    if true_rig is None:
+        true_rig = case.rig.build(case.volume.build().center)
+    if case.calibration_error is None:
+        return true_rig
+    return case.calibration_error.apply(true_rig)
+
+
+def _used_rig(case: CaseConfig, rig: CameraRig, grid: VoxelGrid):
+    if case.calibration_error is None:
+        return rig, None, None
+    used = case.calibration_error.apply(rig)
+    disparity, shift = calibration_disparity(rig, used, grid)
+    return used, disparity, shift
+
+
+def calibration_disparity(true_rig: CameraRig, rig: CameraRig,
+                          grid: VoxelGrid) -> tuple[dict, float]:
+    """How far a rig is from the true one over the volume, per camera, px.
+
+    Returns ``({"rms_px", "max_px", "gauge_rms_px", "gauge_max_px"}, shift_mm)``:
+    the point-by-point disparity ``|true_c(X) - rig_c(X)|``
+    (:func:`~tomorecon.camera.selfcal.projection_disparity`), the disparity
+    up to a common motion of all cameras, which no self-calibration can see
+    and which moves the reconstruction as a whole without blurring it
+    (:func:`~tomorecon.camera.selfcal.consistency_disparity`), and that
+    motion's largest shift of a point, mm.
+    """
+    from tomorecon.camera.selfcal import consistency_disparity, projection_disparity
+
+    rms, mx = projection_disparity(true_rig, rig, grid)
+    g_rms, g_max, shift = consistency_disparity(rig, true_rig, grid)
+    return {"rms_px": rms.tolist(), "max_px": mx.tolist(), "gauge_rms_px": g_rms.tolist(),
+            "gauge_max_px": g_max.tolist()}, float(shift)
+
+
+def render_calibration_frames(case: CaseConfig, n_frames: int, *, rng: RNGLike = None,
+                              max_memory: int | None = None) -> tuple[list, list]:
+    """Particle images of ``n_frames`` fresh seedings of a case, rendered by its true rig.
+
+    What a self-calibration records: independent particle fields (no flow),
+    seeded as the case says and imaged as the case says, by the rig that
+    renders the case's images (its true rig, calibration error or not).
+
+    Parameters
+    ----------
+    case : CaseConfig
+    n_frames : int
+        >= 1.
+    rng : numpy Generator or seed, optional
+        Default: derived from ``case.seed`` (a stream apart from :func:`run_case`'s).
+
+    Returns
+    -------
+    images : list over frames of list over cameras of ndarray (height, width)
+        Counts.
+    particles : list of Particles
+        The true particles of every frame.
+    """
+    from tomorecon.core.checks import as_generator, check_int
+    from tomorecon.synthesis.particles import seed_particles
+    from tomorecon.synthesis.render import render_images
+
+    n_frames = check_int("n_frames", n_frames, minimum=1)
+    gen = (np.random.default_rng(np.random.SeedSequence([case.seed, 0x5E1FCA1]))
+           if rng is None else as_generator(rng))
+    grid = case.volume.build()
+    rig = case.rig.build(grid.center)
+    lo, hi = grid.bounds
+    contains = None
+    if grid.region is not None:
+        from tomorecon.geometry.volume import region_contains
+
+        region = grid.region
+
+        def contains(p):
+            return region_contains(region, p)
+    n_pixels = round(float(np.mean([cam.n_pixels for cam in rig])))
+    sd, im = case.seeding, case.imaging
+    kw = {"diameter_px": im.diameter_px, "background": im.background,
+          "read_noise": im.read_noise, "shot_noise": im.shot_noise, "gain": im.gain,
+          "bit_depth": im.bit_depth}
+    images, particles = [], []
+    for f in range(n_frames):
+        p = seed_particles(lo, hi, count=sd.count, ppp=sd.ppp if sd.count is None else None,
+                           n_pixels=n_pixels, contains=contains, rng=gen,
+                           intensity=sd.intensity, intensity_mean=sd.intensity_mean,
+                           intensity_spread=sd.intensity_spread)
+        rendered = render_images(rig, p, rng=gen, max_memory=max_memory,
+                                 progress_name=f"rendering calibration frame {f}", **kw)
+        images.append([r.image for r in rendered])
+        particles.append(p)
+    return images, particles
 
 
 __all__ = [
     "FLOAT32_VOXELS",
+    "CalibrationErrorConfig",
     "CaseConfig",
     "FlowConfig",
     "ImagingConfig",
@@ -600,9 +899,12 @@ __all__ = [
     "SeedingConfig",
     "SyntheticExperiment",
     "VolumeConfig",
+    "calibration_disparity",
     "case_memory",
+    "render_calibration_frames",
     "run_case",
     "true_volume",
     "true_volume_memory",
+    "used_rig",
     "world_pixel_size",
 ]
