@@ -31,7 +31,7 @@ FORBIDDEN = {
 
 #: Where each heavy dependency may be imported (module paths under tomorecon/).
 HEAVY = {
-    "matplotlib": {"viz/figures.py"},
+    "matplotlib": {"viz/figures.py", "viz/calibration_figures.py", "viz/selfcal_figures.py"},
     "pyvista": {"viz/scene.py", "io/vtk.py"},
     "vtkmodules": {"io/vtk.py"},
     "vtk": {"io/vtk.py"},
@@ -44,6 +44,7 @@ HEAVY = {
     "numba": {"core/threads.py", "core/sparse_kernels.py", "projection/kernels.py"},
     "llvmlite": set(),
     "rich": {"cli/progress.py"},
+    "tifffile": {"io/target_files.py"},
 }
 
 #: Compiled-kernel modules: they import numba at import time (its decorators

@@ -6,6 +6,7 @@ import argparse
 import json
 import math
 
+from tomorecon.core.errors import TomoreconError
 from tomorecon.core.memory import MAX_LIST_VALUES, check_count, parse_memory
 from tomorecon.geometry import GEOMETRY_NAMES
 
@@ -149,3 +150,16 @@ def _finite_or_none(value: object) -> object:
 def dump_json(value: object) -> str:
     """JSON for ``--json``: NaN and infinities become null, which every JSON reader takes."""
     return json.dumps(_finite_or_none(value), allow_nan=False)
+
+
+def load_rig_option(path: str, option: str = "--rig"):
+    """The rig file a command line names, with its errors blaming ``option``."""
+    from tomorecon.io.rig_files import load_rig
+
+    try:
+        return load_rig(path)
+    except TomoreconError as exc:
+        text = str(exc)
+        if text.startswith("path: "):
+            text = text[len("path: "):]
+        raise UsageError(f"argument {option}: {text}") from None

@@ -19,6 +19,7 @@ from tomorecon.cli._common import (
     Parser,
     UsageError,
 )
+from tomorecon.cli.calibrate_cmd import add_calibrate_command
 from tomorecon.cli.demo_cmd import add_demo_command
 from tomorecon.cli.geometry_cmd import add_geometry_command
 from tomorecon.cli.phase_cmds import add_phase_commands
@@ -26,7 +27,9 @@ from tomorecon.cli.piv_cmd import add_piv_command
 from tomorecon.cli.progress import cli_progress
 from tomorecon.cli.reconstruct_cmd import add_reconstruct_command
 from tomorecon.cli.render_cmd import add_render_command
+from tomorecon.cli.selfcal_cmd import add_selfcal_command
 from tomorecon.cli.synth_cmd import add_synth_command
+from tomorecon.cli.target_cmd import add_synth_target_command
 from tomorecon.cli.theory_cmds import add_theory_commands
 from tomorecon.core.errors import TomoreconError
 
@@ -55,6 +58,9 @@ def build_parser(width: int | None = None) -> argparse.ArgumentParser:
     add_theory_commands(sub, **common)
     add_reconstruct_command(sub, **common)
     add_synth_command(sub, **common)
+    add_synth_target_command(sub, **common)
+    add_calibrate_command(sub, **common)
+    add_selfcal_command(sub, **common)
     add_phase_commands(sub, **common)
     add_demo_command(sub, **common)
     add_render_command(sub, **common)

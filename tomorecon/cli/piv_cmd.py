@@ -20,6 +20,7 @@ from tomorecon.cli._common import (
     dump_json,
     format_table,
     fraction,
+    load_rig_option,
     memory_limit,
     parse_list,
     pos_int,
@@ -65,6 +66,9 @@ def add_piv_command(sub: argparse._SubParsersAction, **common) -> None:
     p.add_argument("--threads", type=pos_int, default=None, metavar="N",
                    help="threads of the compiled kernels and the correlation (default: every "
                         "core)")
+    p.add_argument("--rig", default=None, metavar="RIG.toml",
+                   help="reconstruct both frames with this rig (from 'tomorecon calibrate' or "
+                        "'tomorecon selfcal') instead of the case's")
     add_memory_argument(p)
     p.set_defaults(func=run_piv_cmd)
 
@@ -101,6 +105,8 @@ def run_piv_cmd(args: argparse.Namespace) -> int:
           "threads": args.threads}
     if budget is not None:
         kw["memory_budget"] = budget
+    if args.rig is not None:
+        kw["rig"] = load_rig_option(args.rig)
     res = run_piv_case(case, args.method, **kw)
     info = res.to_dict()
     if info["seeding"] and info["seeding"]["warning"]:

@@ -11,6 +11,7 @@ from tomorecon.cli._common import (
     add_memory_argument,
     dump_json,
     format_table,
+    load_rig_option,
     memory_limit,
     nonneg_int,
     parse_int,
@@ -31,6 +32,7 @@ _CASE_ONLY = (
     ("write_truth", "--write-truth", "it goes with -o/--out"),
     ("projector", "--projector", "lattice matrices are always stored"),
     ("threads", "--threads", "lattice instances run no compiled kernels"),
+    ("rig", "--rig", "lattice geometries have no cameras"),
 )
 
 
@@ -92,6 +94,10 @@ def add_reconstruct_command(sub: argparse._SubParsersAction, **common) -> None:
                         "stored when they fit in the memory limit (auto, the default); full "
                         "builds the whole weight matrix first and reduces it (the reference "
                         "path, for comparisons; it also gives the seeding verdict)")
+    p.add_argument("--rig", default=None, metavar="RIG.toml",
+                   help="--case only: reconstruct with this rig (from 'tomorecon calibrate' or "
+                        "'tomorecon selfcal') instead of the case's; the images are still the "
+                        "case's, and the table says how far the rig is from the true one")
     p.add_argument("--threads", type=pos_int, default=None, metavar="N",
                    help="--case only: threads of the compiled kernels (default: every "
                         "available core)")
@@ -197,6 +203,8 @@ def _run_case(args: argparse.Namespace) -> int:
             raise UsageError("argument --sweeps: applies only to --method mart or smart")
         options["n_sweeps"] = args.sweeps
     limit = memory_limit(args)
+    if args.rig is not None:
+        engine["rig"] = load_rig_option(args.rig)
     rec = reconstruct_case(case, args.method, max_memory=limit, **engine, **options)
     info = rec.to_dict()
     _warn(rec.seeding)
@@ -215,6 +223,17 @@ def _run_case(args: argparse.Namespace) -> int:
         ("reduced system", f"{_count(info['m_red'])} x {_count(info['n_red'])} (zero "
                            f"threshold {info['zero_threshold']:g} counts)"),
     ]
+    disparity = info.get("calibration_disparity_px")
+    if disparity is not None:  # a rig other than the true one
+        rms = ", ".join(f"{x:.3f}" for x in disparity["rms_px"])
+        mx = ", ".join(f"{x:.3f}" for x in disparity["max_px"])
+        source = args.rig if args.rig is not None else "the case's calibration_error"
+        g_rms = ", ".join(f"{x:.3f}" for x in disparity["gauge_rms_px"])
+        rows.append(("calibration", f"rig from {source}: off the true rig by RMS {rms} px "
+                                    f"(max {mx}) per camera over the volume; up to a common "
+                                    f"motion of the cameras (which shifts the volume by at "
+                                    f"most {info['calibration_shift_mm']:.3g} mm) RMS {g_rms} "
+                                    f"px"))
     chosen = info.get("projector")
     if isinstance(chosen, dict):  # the reduced path: which projector, and why
         rows.append(("projector", f"{chosen.get('projector')} (asked {chosen.get('requested')}"

@@ -22,6 +22,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from tomorecon.camera.rig import CameraRig
 from tomorecon.core import progress
 from tomorecon.core.display import CompactRepr, short_value
 from tomorecon.core.errors import TomoreconError
@@ -125,6 +126,9 @@ class CaseReconstruction(CompactRepr):
             "n_iter": self.result.n_iter, "zero_threshold": self.zero_threshold,
             "weight_seconds": self.weight_seconds, "solve_seconds": self.result.seconds,
             "seconds": self.seconds, "timings": self.timings,
+            "rig_provenance": dict(exp.rig.provenance),
+            "calibration_disparity_px": exp.calibration_disparity,
+            "calibration_shift_mm": exp.calibration_shift_mm,
         }
 
 
@@ -149,7 +153,7 @@ def reconstruct_case(case: CaseConfig, method: str | None = None, *, frame: int 
                      system: ImagingSystem | None = None, projector: str = "auto",
                      threads: int | None = None,
                      peak_threshold: float = 0.2, match_radius_voxels: float = 2.0,
-                     max_memory: int | None = None,
+                     max_memory: int | None = None, rig: CameraRig | None = None,
                      **options) -> CaseReconstruction:
     """Render a case (or take its experiment), reconstruct one frame, score it.
 
@@ -170,6 +174,11 @@ def reconstruct_case(case: CaseConfig, method: str | None = None, *, frame: int 
         since it belongs to that frame's images.
     threads : int, optional
         Threads of the compiled kernels (default: every core).
+    rig : CameraRig, optional
+        Reconstruct with this rig instead of the case's (a calibration read
+        from a file: ``tomorecon calibrate`` or ``tomorecon selfcal``); the
+        images are still the case's, rendered by its true rig
+        (:meth:`~tomorecon.synthesis.case.SyntheticExperiment.with_rig`).
 
     Ghosts: peaks of the reconstruction above ``peak_threshold`` times its
     maximum are matched to the true particles within ``match_radius_voxels``.
@@ -189,6 +198,10 @@ def reconstruct_case(case: CaseConfig, method: str | None = None, *, frame: int 
                              f"{projector!r}")
     if not isinstance(system, ImagingSystem):
         system = None
+    if rig is not None:
+        if experiment is None:
+            experiment = run_case(case, max_memory=max_memory)
+        experiment = experiment.with_rig(rig)
     with using_threads(threads):
         return _reconstruct_case(case, method, frame, experiment, thresholds, system,
                                  "full" if isinstance(system, ImagingSystem) else projector,

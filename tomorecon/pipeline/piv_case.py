@@ -12,6 +12,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+from tomorecon.camera.rig import CameraRig
 from tomorecon.core.display import CompactRepr, shape_text, short_value
 from tomorecon.pipeline.case import CaseReconstruction, reconstruct_case
 from tomorecon.synthesis.case import CaseConfig, SyntheticExperiment, run_case
@@ -123,17 +124,22 @@ def run_piv_case(case: CaseConfig, method: str | None = None, *, window: int | N
                  experiment: SyntheticExperiment | None = None,
                  progress=None, max_memory: int | None = None,
                  memory_budget: int | None = None, projector: str = "auto",
-                 threads: int | None = None) -> PIVCaseResult:
+                 threads: int | None = None, rig: CameraRig | None = None) -> PIVCaseResult:
     """Reconstruct both frames of a case, correlate them, and score the field.
 
     ``max_memory`` (bytes; default the machine's memory) bounds every stage,
     each estimated before it allocates. ``memory_budget`` (bytes; default
     :func:`~tomorecon.piv.piv3d`'s 1 GiB) bounds the PIV's batched work.
     ``projector`` and ``threads`` are :func:`reconstruct_case`'s; the thread
-    count holds for the correlation too.
+    count holds for the correlation too. ``rig`` reconstructs both frames with
+    that rig instead of the case's (see :func:`reconstruct_case`).
     """
     from tomorecon.core.threads import using_threads
 
+    if rig is not None:
+        if experiment is None:
+            experiment = run_case(case, max_memory=max_memory)
+        experiment = experiment.with_rig(rig)
     with using_threads(threads):
         return _run_piv_case(case, method, window, overlap, passes, experiment, progress,
                              max_memory, memory_budget, projector)
