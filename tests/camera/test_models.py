@@ -185,3 +185,21 @@ def test_weight_matrix_of_a_fitted_polynomial_is_the_pinholes():
     # (here 4 of 2900: pixels whose centre's line of sight runs along the box's edge
     # in this symmetric rig, which the pinhole counts out and the polynomial, 1e-4 px
     # away, counts in)
+
+
+def test_rendering_through_a_fitted_polynomial_is_the_pinholes():
+    """render_images takes either model: the same particles, nearly the same images."""
+    from tomorecon.synthesis import Particles, render_images
+
+    cam = _tilted()
+    G = _target_grid()
+    poly = PolynomialCamera.fit(G, cam.project(G), cam.image_size)
+    rng = np.random.default_rng(3)
+    p = Particles(rng.uniform(LO + 1, HI - 1, (300, 3)), rng.uniform(500, 1500, 300))
+    kw = dict(diameter_px=2.5, shot_noise=False, read_noise=0.0, background=0.0, rng=0)
+    a = render_images(cam, p, **kw)[0].image.astype(float)
+    b = render_images(poly, p, **kw)[0].image.astype(float)
+    assert a.sum() > 0
+    # the polynomial is 1e-4 px from the pinhole here: a spot's pixel values move by
+    # ~1e-4 of its peak, a count at most after rounding
+    assert np.abs(a - b).max() <= 1.0

@@ -2,7 +2,8 @@
 
 Seed particles in a box or region (:func:`seed_particles`), move them along an
 analytic flow with RK4 (:func:`advect`, :func:`make_flow`), and render what a
-camera rig records (:func:`render_images`). World units are mm and seconds.
+camera rig records (:func:`render_images`), and the images of a calibration
+target (:func:`render_target_images`). World units are mm and seconds.
 """
 
 from tomorecon.synthesis.case import CaseConfig, SyntheticExperiment, run_case
@@ -19,6 +20,7 @@ from tomorecon.synthesis.flows import (
 )
 from tomorecon.synthesis.particles import INTENSITY_MODELS, Particles, seed_particles
 from tomorecon.synthesis.render import BIT_DEPTHS, RenderedImage, render_images
+from tomorecon.synthesis.targets import TargetImage, render_target_images
 
 __all__ = [
     "BIT_DEPTHS",
@@ -32,11 +34,13 @@ __all__ = [
     "Shear",
     "SolidBodyRotation",
     "SyntheticExperiment",
+    "TargetImage",
     "TaylorGreen",
     "UniformFlow",
     "advect",
     "make_flow",
     "render_images",
+    "render_target_images",
     "run_case",
     "seed_particles",
 ]
