@@ -74,7 +74,7 @@ def _volume_rms(fitted, truth, grid, rng):
 
 
 def test_the_scene_is_what_the_bound_is_about(scene):
-    rig, grid, target, images, matches = scene
+    rig, _, target, images, matches = scene
     assert target.n_views >= 3  # the polynomial needs three Z levels
     for cam in rig:
         assert cam.tilted and cam.distortion[0] != 0
@@ -82,7 +82,7 @@ def test_the_scene_is_what_the_bound_is_about(scene):
     _, all_ids = target.world_points(0)
     drawn = {tuple(i) for i in images[0][0].ids.tolist()}
     assert len(all_ids) - len(drawn) == round(0.01 * (len(all_ids) - 1))
-    for name, (world, image, plane) in matches.items():
+    for name, (world, _, plane) in matches.items():
         assert len(world) > 500, name
         assert set(np.unique(plane).tolist()) == set(range(target.n_views)), name
 

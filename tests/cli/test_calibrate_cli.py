@@ -134,7 +134,8 @@ def test_calibrate_writes_a_rig_that_reprojects_as_the_truth(target_set, tmp_pat
         assert int(row[1]) == prov["calibration_n_points"][k]
         assert float(row[3]) == pytest.approx(prov["calibration_rms_px"][k], abs=5e-5)
     figs = sorted(p.name for p in (tmp_path / "figs").iterdir())
-    assert figs == [f"residuals_{c.name}.png" for c in truth]
+    assert figs == sorted([f"residuals_{c.name}.png" for c in truth]
+                          + [f"target_{c.name}.png" for c in truth])
 
 
 @pytest.mark.parametrize("extra, message", [

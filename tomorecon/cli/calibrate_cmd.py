@@ -54,7 +54,9 @@ def add_calibrate_command(sub: argparse._SubParsersAction, **common) -> None:
                    help="the rig file to write (.toml or .json)")
     p.add_argument("--overwrite", action="store_true", help="replace an existing rig file")
     p.add_argument("--figures", default=None, metavar="DIR",
-                   help="write one residual figure per camera, DIR/residuals_<camera>.png")
+                   help="write two figures per camera: DIR/target_<camera>.png (its first "
+                        "target image with the matched dots and the world axes) and "
+                        "DIR/residuals_<camera>.png (the fit's residuals)")
     p.set_defaults(func=run_calibrate)
 
 
@@ -105,10 +107,11 @@ def run_calibrate(args: argparse.Namespace) -> int:
 
     target = load_target(args.target)
     images = read_target_images(args.images, target)
-    matches, sizes = {}, {}
+    matches, sizes, first = {}, {}, {}
     for camera, views in images.items():
         found = [find_target_points(img, target, view, camera_name=camera)
                  for view, img in enumerate(views)]
+        first[camera] = (views[0], found[0])
         matches[camera] = (np.concatenate([m.world for m in found]),
                            np.concatenate([m.image for m in found]),
                            np.concatenate([m.plane for m in found]))
@@ -126,10 +129,13 @@ def run_calibrate(args: argparse.Namespace) -> int:
         save_rig(result.rig, tmp)
     written = [out]
     if figures is not None:
-        from tomorecon.viz.calibration_figures import residual_figure
+        from tomorecon.viz.calibration_figures import residual_figure, target_figure
 
         figures.mkdir(parents=True, exist_ok=True)
         for cal in result:
+            path = figures / f"target_{_file_part(cal.name)}.png"
+            target_figure(*first[cal.name], path)
+            written.append(path)
             path = figures / f"residuals_{_file_part(cal.name)}.png"
             residual_figure(cal, path)
             written.append(path)

@@ -6,16 +6,15 @@ its own :class:`matplotlib.figure.Figure` (no pyplot state, so it runs headless)
 
 from __future__ import annotations
 
-import os
-import secrets
 from pathlib import Path
 
 import numpy as np
 
 from tomorecon.camera.calibration import CameraCalibration
 from tomorecon.core.errors import TomoreconError
+from tomorecon.viz.figures import save_figure
 
-__all__ = ["residual_figure"]
+__all__ = ["residual_figure", "target_figure"]
 
 # Longest drawn residual arrow, as a fraction of the image width, for the default scale.
 _ARROW_FRACTION = 0.06
@@ -30,17 +29,6 @@ def _nice(value: float) -> float:
         if m * 10 ** exp <= value:
             return float(m * 10 ** exp)
     return float(10 ** exp)
-
-
-def _atomic_savefig(fig, path: Path, dpi: int) -> None:
-    """Save as PNG under a temporary name beside ``path``, then rename it into place."""
-    tmp = path.with_name(f".{path.name}.{os.getpid()}-{secrets.token_hex(4)}.tmp.png")
-    try:
-        fig.savefig(tmp, dpi=dpi, format="png", metadata={"Software": None})
-        os.replace(tmp, path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
 
 
 def residual_figure(calibration: CameraCalibration, path: str | Path | None = None, *,
@@ -134,5 +122,72 @@ def residual_figure(calibration: CameraCalibration, path: str | Path | None = No
     fig.suptitle(f"{cam.name}: {cal.model} fit, RMS {cal.rms_px:.3f} px over "
                  f"{int(np.count_nonzero(inl))} points, {len(labels)} planes")
     if path is not None:
-        _atomic_savefig(fig, path, dpi)
+        save_figure(fig, path, dpi)
+    return fig
+
+
+def target_figure(image: np.ndarray, match, path: str | Path | None = None, *,
+                  title: str | None = None, dpi: int = 120):
+    """A target image with the dots as the calibration matched them.
+
+    Every matched dot is ringed (level 0 and level 1 of a two-level plate in
+    two colours); the dot at the world origin (the fiducial, or the hole where
+    a missing fiducial would be) is marked, and arrows to its neighbours show
+    the world's +X and +Y on the image: the check a user makes before trusting
+    a calibration (a grid matched one row off shows here at once).
+
+    Parameters
+    ----------
+    image : ndarray, shape (height, width)
+        The recorded target image.
+    match : TargetMatch
+        From :func:`tomorecon.camera.target_detection.find_target_points`.
+    """
+    from matplotlib.figure import Figure
+
+    img = np.asarray(image, dtype=np.float64)
+    if img.ndim != 2:
+        raise TomoreconError(f"image must be 2-D, got shape {img.shape}")
+    world = np.asarray(match.world, float)
+    uv = np.asarray(match.image, float)
+    level = np.asarray(match.level)
+    h, w = img.shape
+    fig = Figure(figsize=(6.4, 6.4 * h / max(w, 1) + 0.6), layout="constrained")
+    ax = fig.subplots()
+    ax.imshow(img, cmap="gray", interpolation="nearest")
+    for lev, colour in ((0, "tab:orange"), (1, "tab:cyan")):
+        sel = level == lev
+        if np.any(sel):
+            ax.scatter(uv[sel, 0], uv[sel, 1], s=28, facecolors="none", edgecolors=colour,
+                       linewidths=0.8, label=f"level {lev}: {int(sel.sum())} dots")
+    z0 = world[level == 0, 2].min() if np.any(level == 0) else None
+    if z0 is not None:
+        on0 = (level == 0) & (world[:, 2] == z0)
+        xy = world[on0, :2]
+        pts = uv[on0]
+        origin = np.flatnonzero(np.all(np.abs(xy) < 1e-9, axis=1))
+        spacing = np.sort(np.unique(np.abs(xy[:, 0][np.abs(xy[:, 0]) > 1e-9])))
+        if origin.size and spacing.size:
+            o = pts[origin[0]]
+            ax.plot(*o, marker="*", markersize=14, color="tab:red", linestyle="none",
+                    label="origin (fiducial)")
+            for axis, name in ((0, "+X"), (1, "+Y")):
+                step = np.zeros(2)
+                step[axis] = spacing[0]
+                nb = np.flatnonzero(np.all(np.abs(xy - step) < 1e-9, axis=1))
+                if nb.size:
+                    d = (pts[nb[0]] - o) * 2.5
+                    ax.annotate("", xy=o + d, xytext=o,
+                                arrowprops={"arrowstyle": "->", "color": "tab:red", "lw": 1.5})
+                    ax.text(*(o + 1.15 * d), name, color="tab:red", fontsize=10,
+                            ha="center", va="center")
+    ax.set_xlim(-0.5, w - 0.5)
+    ax.set_ylim(h - 0.5, -0.5)
+    ax.set_xlabel("u (px)")
+    ax.set_ylabel("v (px)")
+    ax.legend(loc="lower right", fontsize=8, framealpha=0.8)
+    name = getattr(match, "camera_name", "")
+    ax.set_title(title or f"{name}: {len(uv)} dots matched (view {getattr(match, 'view', 0)})")
+    if path is not None:
+        save_figure(fig, path, dpi)
     return fig

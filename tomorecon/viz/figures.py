@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import os
+import secrets
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -9,6 +11,25 @@ import numpy as np
 
 from tomorecon.core.errors import TomoreconError
 from tomorecon.theory.critical import THRESHOLD_NAMES, CriticalSparsities
+
+
+def save_figure(fig, path: str | Path, dpi: int) -> Path:
+    """Save a figure completely or not at all: under a temporary name, then renamed.
+
+    The format follows the suffix; a crash or an interrupt while saving leaves
+    ``path`` as it was and no temporary file behind.
+    """
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}-{secrets.token_hex(4)}.tmp{path.suffix}")
+    try:
+        fig.savefig(tmp, dpi=dpi, metadata={"Software": None} if path.suffix.lower() == ".png"
+                    else None)
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+    return path
+
 
 # markers of the paper's figures: triangle-left tilde k_delta, square k_crit,
 # circle k_opt, triangle-right k_1/delta; k_2/l dashed as in Figure 8
@@ -66,7 +87,7 @@ def plot_critical_curves(results: Sequence[CriticalSparsities], path: str | Path
     ax.grid(True, alpha=0.3)
     ax.legend(loc="best", fontsize="small")
     if path is not None:
-        fig.savefig(path, dpi=dpi)
+        save_figure(fig, path, dpi)
     return fig
 
 
@@ -177,7 +198,7 @@ def plot_phase(spec, rows, path=None, *, dpi: int = 110):
     ax.set_title(f"d = {d_max}")
     ax.legend(fontsize="x-small", loc="lower left")
     if path is not None:
-        fig.savefig(path, dpi=dpi)
+        save_figure(fig, path, dpi)
     return fig
 
 
@@ -203,7 +224,7 @@ def plot_comparison(rows, path=None, *, title: str = "", dpi: int = 110):
     axes[0].legend(fontsize="small")
     fig.suptitle(title)
     if path is not None:
-        fig.savefig(path, dpi=dpi)
+        save_figure(fig, path, dpi)
     return fig
 
 
@@ -221,7 +242,7 @@ def plot_camera_images(rendered, path=None, *, dpi: int = 110):
         ax.set_ylabel("v (px)")
         fig.colorbar(im, ax=ax, shrink=0.75, label="counts")
     if path is not None:
-        fig.savefig(path, dpi=dpi)
+        save_figure(fig, path, dpi)
     return fig
 
 
@@ -260,7 +281,7 @@ def plot_reduced_sizes(model, ks, path=None, *, mc=None, title: str = "", dpi: i
     ax2.set_ylabel("m_red / n_red")
     fig.suptitle(title)
     if path is not None:
-        fig.savefig(path, dpi=dpi)
+        save_figure(fig, path, dpi)
     return fig
 
 
@@ -291,5 +312,5 @@ def plot_seeding_sweep(rows, path=None, *, title: str = "", dpi: int = 110):
         a1.text(safe_ppp, a1.get_ylim()[1], " k_crit (MC)", va="top", fontsize="x-small")
     fig.suptitle(title)
     if path is not None:
-        fig.savefig(path, dpi=dpi)
+        save_figure(fig, path, dpi)
     return fig

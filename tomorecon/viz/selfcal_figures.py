@@ -6,25 +6,13 @@ PNG atomically (a hidden temporary file beside the target, renamed onto it).
 
 from __future__ import annotations
 
-import os
-import secrets
 from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
 
 from tomorecon.core.errors import TomoreconError
-
-
-def _save(fig, path: str | Path, dpi: int) -> None:
-    path = Path(path)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}-{secrets.token_hex(4)}.tmp{path.suffix}")
-    try:
-        fig.savefig(tmp, dpi=dpi)
-        os.replace(tmp, path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
+from tomorecon.viz.figures import save_figure
 
 
 def plot_disparity_maps(maps, path: str | Path | None = None, *,
@@ -97,7 +85,7 @@ def plot_disparity_maps(maps, path: str | Path | None = None, *,
                  + f"arrows {scale:.2g} px per sub-volume (u right, v down)",
                  fontsize="medium")
     if path is not None:
-        _save(fig, path, dpi)
+        save_figure(fig, path, dpi)
     return fig
 
 
@@ -129,7 +117,7 @@ def plot_disparity_history(result, path: str | Path | None = None, *,
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(fontsize="small")
     if path is not None:
-        _save(fig, path, dpi)
+        save_figure(fig, path, dpi)
     return fig
 
 
