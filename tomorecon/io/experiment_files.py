@@ -3,7 +3,9 @@
 Layout of ``OUT/``::
 
     images/<camera>_frame0.png, images/<camera>_frame1.png   16-bit (or 8-bit) PNG
-    rig.toml, rig.json          the camera rig, units stated
+    rig.toml, rig.json          the camera rig, units stated (the rig the reconstruction
+                                uses: with a case's calibration_error, the miscalibrated one)
+    rig_true.toml               with a calibration_error only: the rig that rendered the images
     particles_frame0.csv, particles_frame1.csv    x_mm, y_mm, z_mm, intensity
     particles.npz               positions0, positions1 (N, 3) mm; intensities (N,)
     volume_frame0.npz, volume_frame1.npz   volume (nx, ny, nz), origin_mm, voxel_size_mm
@@ -71,6 +73,9 @@ def write_experiment(exp, out_dir: str | Path, case_file: str | Path | None = No
                 save_png(d / "images" / f"{r.camera_name}_frame{frame}.png", r.image)
         save_rig(exp.rig, d / "rig.toml")
         save_rig(exp.rig, d / "rig.json")
+        miscalibrated = exp.true_rig is not exp.rig
+        if miscalibrated:  # the rig that rendered the images, kept apart as truth
+            save_rig(exp.true_rig, d / "rig_true.toml")
         p0, p1 = exp.particles
         for frame, p in enumerate(exp.particles):
             save_particles_csv(d / f"particles_frame{frame}.csv", p.positions, p.intensities)
@@ -95,4 +100,7 @@ def write_experiment(exp, out_dir: str | Path, case_file: str | Path | None = No
             "source_density": [round(x, 9) for x in exp.source_density],
             "flow": exp.case.flow.kind, "dt_s": exp.case.flow.dt,
         })
+        if miscalibrated:
+            out.manifest["calibration_disparity_px"] = exp.calibration_disparity
+            out.manifest["calibration_shift_mm"] = exp.calibration_shift_mm
     return out.final(MANIFEST)
