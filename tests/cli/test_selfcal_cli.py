@@ -27,7 +27,8 @@ def _run(argv):
 
 def test_selfcal_writes_a_rig_with_provenance_and_figures(tmp_path, capsys):
     rig_in = tmp_path / "rig.toml"
-    save_rig(used_rig(load_case(CASE)), rig_in)
+    calibrated = used_rig(load_case(CASE))
+    save_rig(type(calibrated)(calibrated.cameras, {"calibration_model": "pinhole"}), rig_in)
     out = tmp_path / "corrected.toml"
     figs = tmp_path / "figs"
     assert _run(["--rig", str(rig_in), "--case", str(CASE), "-o", str(out), "--frames", "2",
@@ -36,12 +37,13 @@ def test_selfcal_writes_a_rig_with_provenance_and_figures(tmp_path, capsys):
     assert "pass 0:" in text and "pass 1:" in text and "disparity RMS before" in text
     rig = load_rig(out)
     prov = rig.provenance
-    assert prov["method"].startswith("volume self-calibration")
-    assert prov["source_rig"] == str(rig_in)
-    assert len(prov["disparity_rms_before_px"]) == 4
+    assert prov["selfcal_method"].startswith("volume self-calibration")
+    assert prov["calibration_model"] == "pinhole"  # the calibration it corrected, kept
+    assert prov["selfcal_source_rig"] == str(rig_in)
+    assert len(prov["selfcal_disparity_rms_before_px"]) == 4
     # one correction of a 1-2 px error: the map's RMS falls in every camera
-    assert np.all(np.array(prov["disparity_rms_after_px"])
-                  < np.array(prov["disparity_rms_before_px"]))
+    assert np.all(np.array(prov["selfcal_disparity_rms_after_px"])
+                  < np.array(prov["selfcal_disparity_rms_before_px"]))
     for name in ("disparity_before.png", "disparity_after.png", "disparity_history.png"):
         assert (figs / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     # the file exists now: refused without --overwrite, before any work

@@ -167,7 +167,7 @@ def run_selfcal(args: argparse.Namespace) -> int:
                             max_iterations=args.iterations,
                             rng=case.seed if args.seed is None else args.seed,
                             callback=report)
-    provenance = {
+    own = {
         "method": "volume self-calibration (Wieneke 2008, doi:10.1007/s00348-008-0521-5)",
         "source_rig": source,
         "case": str(args.case),
@@ -181,8 +181,8 @@ def run_selfcal(args: argparse.Namespace) -> int:
         "disparity_rms_after_px": result.after.rms_px.tolist(),
         "disparity_max_after_px": result.after.max_px.tolist(),
     }
-    if rig.provenance:
-        provenance["previous"] = ", ".join(f"{k}: {v}" for k, v in rig.provenance.items())
+    # the calibration it corrects keeps its own keys; self-calibration adds selfcal_*
+    provenance = {**rig.provenance, **{f"selfcal_{k}": v for k, v in own.items()}}
     corrected = type(result.rig)(result.rig.cameras, provenance=provenance)
     with atomic_path(out) as tmp:
         save_rig(corrected, tmp)
