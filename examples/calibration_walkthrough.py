@@ -6,11 +6,15 @@ calibrated rig, then selfcal on benchmark4_miscal (benchmark4 with a
 calibration 1 to 2 px off) and the reconstructions before and after. Copies
 the pictures the page shows into OUT_DIR (default docs/gallery/calibration).
 
+Set TOMORECON_EXAMPLE_SMOKE=1 for a quicker run (fewer self-calibration frames
+and passes, no reconstructions).
+
 Run: python examples/calibration_walkthrough.py [OUT_DIR]
 """
 
 from __future__ import annotations
 
+import os
 import shutil
 import sys
 import tempfile
@@ -33,6 +37,8 @@ def run(*argv: str) -> None:
 
 def main(out: Path) -> None:
     out.mkdir(parents=True, exist_ok=True)
+    smoke = os.environ.get("TOMORECON_EXAMPLE_SMOKE") == "1"
+    quick = ["--frames", "3", "--iterations", "2"] if smoke else []
     with tempfile.TemporaryDirectory() as tmp:
         work = Path(tmp)
         target = work / "target"
@@ -43,13 +49,15 @@ def main(out: Path) -> None:
             "--figures", str(work / "figs"))
         run("calibrate", "--target", str(target / "target.toml"), "--images", images,
             "--model", "polynomial", "-o", str(work / "rig_polynomial.toml"))
-        run("reconstruct", "--case", CASE, "--method", "smart",
-            "--rig", str(work / "rig_polynomial.toml"))
+        if not smoke:
+            run("reconstruct", "--case", CASE, "--method", "smart",
+                "--rig", str(work / "rig_polynomial.toml"))
         run("selfcal", "--case", MISCAL, "-o", str(work / "rig_selfcal.toml"),
-            "--figures", str(work / "selfcal"))
-        run("reconstruct", "--case", MISCAL, "--method", "smart")
-        run("reconstruct", "--case", MISCAL, "--method", "smart",
-            "--rig", str(work / "rig_selfcal.toml"))
+            "--figures", str(work / "selfcal"), *quick)
+        if not smoke:
+            run("reconstruct", "--case", MISCAL, "--method", "smart")
+            run("reconstruct", "--case", MISCAL, "--method", "smart",
+                "--rig", str(work / "rig_selfcal.toml"))
         for src, name in ((work / "figs" / "target_cam1.png", "target_cam1.png"),
                           (work / "figs" / "residuals_cam1.png", "residuals_cam1.png"),
                           (work / "selfcal" / "disparity_before.png", "disparity_before.png"),
