@@ -12,9 +12,12 @@ from scipy.spatial import cKDTree
 
 from tomorecon.camera.selfcal import (
     _GridIndex,
+    _moved_polynomial,
+    _volume_points,
     consistency_disparity,
     detect_particles,
     disparity_map,
+    hold_gauge,
     projection_disparity,
     self_calibrate,
     triangulate_particles,
@@ -198,11 +201,12 @@ def test_polynomial_cameras_are_refit_too():
                                                 pixel_pitch=c.pixel_pitch)
                            for c in used_rig(case, true)))
     images, _ = render_calibration_frames(case, 3, rng=5)
-    res = self_calibrate(poly, images, grid, epsilon_px=2.5, max_iterations=2, rng=0)
+    res = self_calibrate(poly, images, grid, epsilon_px=2.5, max_iterations=3, rng=0)
     assert all(c.model == "polynomial" for c in res.rig)
     before = consistency_disparity(poly, true, grid)[0]
     after = consistency_disparity(res.rig, true, grid)[0]
-    # two corrections from three frames: most of the 1-2 px error goes
+    # three corrections from three frames: most of the 1-2 px error goes (0.37 to 0.26 of
+    # it measured; two corrections leave 0.48 to 0.21, too near the bound)
     assert np.all(after < 0.5 * before), f"before {before}, after {after}"
 
 
@@ -216,3 +220,98 @@ def test_a_correct_rig_stays_correct():
     # the maps' noise (about 0.1 px a sub-volume from 4 frames) averages out over the
     # volume in the refit: 0.02 to 0.03 px measured with 6 frames
     assert np.all(rms < 0.05), f"a correct rig moved by {rms} px"
+
+
+# --- polynomial rigs: the gauge -----------------------------------------------------------
+
+
+def _as_polynomials(rig, grid, n=(15, 15, 5)):
+    """Each camera as a Soloff polynomial fitted on a lattice of the volume."""
+    from tomorecon.camera import CameraRig, PolynomialCamera
+
+    G = _volume_points(*grid.bounds, n)
+    return CameraRig(tuple(PolynomialCamera.fit(G, c.project(G), c.image_size, name=c.name)
+                           for c in rig))
+
+
+def test_hold_gauge_undoes_a_common_motion_of_every_model():
+    from scipy.spatial.transform import Rotation
+
+    case = load_case(DATA / "benchmark4_miscal.toml")
+    grid = case.volume.build()
+    true = case.rig.build(grid.center)
+    poly = _as_polynomials(true, grid)
+    Q = Rotation.from_rotvec([2e-3, -1e-3, 3e-3]).as_matrix()
+    s, sigma = np.array([0.05, -0.08, 0.1]), 1.002
+
+    def similarity(P):
+        return sigma * P @ Q.T + s
+
+    def bend(P):  # a smooth deformation no similarity holds: 0.05 mm of bending in z
+        return similarity(P) + np.array([0.0, 0.0, 0.05]) * ((P[:, :1] / 7.0) ** 2 - 0.5)
+
+    from tomorecon.camera.selfcal import _moved_pinhole
+
+    moved = type(true)(tuple(_moved_pinhole(c, Q, s, sigma) for c in true))
+    back = hold_gauge(moved, true, grid)
+    assert np.all(projection_disparity(moved, true, grid)[0] > 0.5)
+    assert np.all(projection_disparity(back, true, grid)[0] < 1e-5)
+    for motion, warp in (("similarity", similarity), ("deformation", similarity),
+                         ("deformation", bend)):
+        moved = type(poly)(tuple(_moved_polynomial(c, warp) for c in poly))
+        assert np.all(projection_disparity(moved, poly, grid)[0] > 0.5)
+        back = hold_gauge(moved, poly, grid, motion=motion)
+        assert all(c.model == "polynomial" for c in back)
+        # the refits on the calibrated volume's lattice: 1e-8 to 5e-7 px measured
+        rms = projection_disparity(back, poly, grid)[0]
+        assert np.all(rms < 1e-4), f"{motion}: {rms} px"
+        # the same calibration origin and scale, the cameras' own
+        for a, b in zip(back, poly, strict=True):
+            np.testing.assert_array_equal(a.origin, b.origin)
+            np.testing.assert_array_equal(a.scale, b.scale)
+    # a similarity cannot hold a bending, which a polynomial rig can follow
+    moved = type(poly)(tuple(_moved_polynomial(c, bend) for c in poly))
+    assert np.all(projection_disparity(hold_gauge(moved, poly, grid, motion="similarity"),
+                                       poly, grid)[0] > 0.05)
+    with pytest.raises(TomoreconError, match="motion"):
+        hold_gauge(true, true, grid, motion="deformation")
+    with pytest.raises(TomoreconError, match="motion"):
+        hold_gauge(poly, poly, grid, motion="affine")
+
+
+@pytest.fixture(scope="module")
+def poly_miscal(miscal):
+    """The miscalibrated rig as Soloff polynomials, self-calibrated on the same 10 frames."""
+    case, exp, _ = miscal
+    poly = _as_polynomials(exp.rig, exp.grid)
+    images, _ = render_calibration_frames(case, 10)
+    return case, exp, poly, self_calibrate(poly, images, exp.grid, rng=0)
+
+
+def test_polynomial_self_calibration_holds_the_world_and_nears_the_true_rig(poly_miscal):
+    _, exp, poly, res = poly_miscal
+    assert all(c.model == "polynomial" for c in res.rig)
+    before = projection_disparity(poly, exp.true_rig, exp.grid)[0]
+    rms, mx = projection_disparity(res.rig, exp.true_rig, exp.grid)
+    g_rms, g_max, shift = consistency_disparity(res.rig, exp.true_rig, exp.grid)
+    msg = _table([("map RMS after", res.after.rms_px), ("vs true rig before (RMS)", before),
+                  ("after (RMS)", rms), ("after (max)", mx), ("up to the gauge (RMS)", g_rms),
+                  ("(max)", g_max)]) + f"; world shift {shift:.4f} mm"
+    assert np.all(res.after.rms_px < 0.1), msg
+    assert np.all(g_rms < 0.1), msg
+    # the gauge held: the world moves by a tenth of a voxel as the starting rig's does
+    # (0.010 mm measured; 0.2 mm without a gauge, 0.14 mm holding a similarity only)
+    assert shift < 0.03, msg
+    # point by point (0.07 to 0.10 px measured)
+    assert np.all(rms < 0.15), msg
+
+
+def test_polynomial_self_calibration_restores_smart_quality(poly_miscal):
+    from tomorecon.pipeline.case import reconstruct_case
+
+    case, exp, _, res = poly_miscal
+    q = {name: reconstruct_case(case, "smart", experiment=dataclasses.replace(exp, rig=rig),
+                                thresholds=False).quality
+         for name, rig in (("true", exp.true_rig), ("self-calibrated", res.rig))}
+    msg = ", ".join(f"Q {k} {v:.3f}" for k, v in q.items())
+    assert abs(q["self-calibrated"] - q["true"]) < 0.02, msg

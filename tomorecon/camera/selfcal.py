@@ -30,9 +30,15 @@ the error (the 3D point of a match is the least-squares intersection of its
 lines of sight, so its disparities are the residuals no shift of the point
 can remove), but the refits drift a little along the free directions. So
 after every correction the corrected cameras are moved together, by the
-similarity ``X -> sigma Q X + s`` that brings their projections of the
-volume closest to the starting rig's (:func:`hold_gauge`): the corrected rig
-keeps the starting rig's world frame, the "minimal change" gauge. A common
+common motion that brings their projections of the volume closest to the
+starting rig's (:func:`hold_gauge`): the corrected rig keeps the starting
+rig's world frame, the "minimal change" gauge. Which motions are free
+depends on the model: a rig of pinhole cameras can follow a similarity
+``X -> sigma Q X + s`` only, and is moved by the best one; a rig of
+polynomial cameras follows any smooth deformation of the world (every refit
+absorbs it: on benchmark4_miscal the world drifts by 0.20 mm over 8 passes
+with no gauge held, by 0.14 mm with a similarity held), and is held point
+by point (0.01 mm, the starting rig's own). A common
 error of all cameras (the whole rig shifted by the same amount) therefore
 stays in the corrected rig, as it does in a laboratory, where the target
 alone fixes it. :func:`consistency_disparity` compares two rigs up to that
@@ -419,9 +425,16 @@ def _pair(rig: Sequence) -> tuple[int, int]:
     return 0, 1 + int(np.argmin(cos))
 
 
+def _rig_geometry(rig: Sequence, lo: np.ndarray, hi: np.ndarray) -> tuple[int, int, float]:
+    """The pair of cameras that starts the matches and the first one's pixel size, mm."""
+    a, b = _pair(rig)
+    return a, b, _mm_per_px(rig[0], (lo + hi) / 2)
+
+
 def triangulate_particles(rig: Sequence, detections: Sequence[np.ndarray],
                           grid_or_bounds: object, *, epsilon_px: float = 2.0,
-                          margin: float = 0.05, max_samples: int = 400) -> Triangulation:
+                          margin: float = 0.05, max_samples: int = 400,
+                          _geometry: tuple[int, int, float] | None = None) -> Triangulation:
     """Match detected particle images across all cameras and triangulate them.
 
     For every detection of the first camera its line of sight
@@ -480,11 +493,12 @@ def triangulate_particles(rig: Sequence, detections: Sequence[np.ndarray],
     lo_m, hi_m = lo - pad, hi + pad
     # the search runs in a box larger by 4 epsilon (in mm at the volume) still: a pair's
     # intersection errs along the depth by several times its image error
-    mm_per_px = _mm_per_px(rig[0], (lo + hi) / 2)
+    # (the pair of cameras and the pixel size depend on the rig only: a caller triangulating
+    # many frames with one rig passes them in, ``_rig_geometry``)
+    a, b, mm_per_px = _rig_geometry(rig, lo, hi) if _geometry is None else _geometry
     lo_s, hi_s = lo_m - 4.0 * eps * mm_per_px, hi_m + 4.0 * eps * mm_per_px
     empty = Triangulation(np.zeros((0, 3)), np.zeros((0, n_cam), np.int64),
                           np.zeros((0, n_cam, 2)), np.zeros((0, n_cam, 2)), eps)
-    a, b = _pair(rig)
     if dets[a].shape[0] == 0 or any(d.shape[0] == 0 for d in dets):
         return empty
     cam_a, cam_b = rig[a], rig[b]
@@ -873,6 +887,14 @@ def _with_cameras(rig, cams: list):
     return type(rig)(cams) if not isinstance(rig, list | tuple) else tuple(cams)
 
 
+def _similarity(z: np.ndarray, size: float) -> tuple[np.ndarray, np.ndarray, float]:
+    """Rotation, shift and scale of the gauge parameters ``z`` (7, in mm at ``size``)."""
+    from scipy.spatial.transform import Rotation
+
+    Q = Rotation.from_rotvec(z[:3] / size).as_matrix()
+    return Q, np.asarray(z[3:6], dtype=np.float64), math.exp(z[6] / size)
+
+
 def _moved_pinhole(cam, Q: np.ndarray, s: np.ndarray, sigma: float):
     """The pinhole camera ``cam'`` with ``cam'(X) = cam(sigma Q X + s)``.
 
@@ -886,40 +908,133 @@ def _moved_pinhole(cam, Q: np.ndarray, s: np.ndarray, sigma: float):
                                tvec=(R @ s + np.asarray(cam.tvec)) / sigma)
 
 
+#: Lattice of a polynomial camera's calibrated volume its moved copy is refit on, per
+#: axis: the terms are cubic in x and y and quadratic in z.
+_POLYNOMIAL_LATTICE = (13, 13, 7)
+
+
+def _moved_polynomial(cam, motion: Callable[[np.ndarray], np.ndarray]):
+    """The polynomial camera nearest ``X -> cam(motion(X))`` over its calibrated volume.
+
+    The composition of the cubic with a motion of the world is not one of the
+    model's cubics (a rotation brings Z^3 terms, a deformation more), so it
+    is refit by least squares on a lattice of the camera's calibrated volume
+    (``origin +- scale``), with the camera's own normalisation.
+    """
+    X = _volume_points(cam.origin - cam.scale, cam.origin + cam.scale, _POLYNOMIAL_LATTICE)
+    return type(cam).fit(X, cam.project(motion(X)), cam.image_size, name=cam.name,
+                         pixel_pitch=cam.pixel_pitch, origin=cam.origin, scale=cam.scale)
+
+
+def _common_motion(rig: Sequence, reference: Sequence, X: np.ndarray, *,
+                   tol_mm: float = 1e-9, max_iter: int = 20) -> np.ndarray:
+    """Per point, the ``X'`` minimising ``sum_c |rig_c(X') - reference_c(X)|^2``, (N, 3).
+
+    Gauss-Newton on the 3 x 3 normal equations of every point at once, from
+    ``X``; points the reference cannot project, or whose system is singular,
+    stay where they are.
+    """
+    target = [cam.project(X) for cam in reference]
+    keep = np.all(np.isfinite(np.stack(target, axis=1)), axis=(1, 2))
+    Y = np.array(X, dtype=np.float64)
+    for _ in range(max_iter):
+        A = np.zeros((Y.shape[0], 3, 3))
+        b = np.zeros((Y.shape[0], 3))
+        for cam, t in zip(rig, target, strict=True):
+            uv, J = cam.project_jacobian(Y)
+            A += np.einsum("nai,naj->nij", J, J)
+            b += np.einsum("nai,na->ni", J, t - uv)
+        ok = keep & np.all(np.isfinite(b), axis=1) & (np.abs(np.linalg.det(A)) > 1e-300)
+        step = np.zeros_like(Y)
+        step[ok] = np.linalg.solve(A[ok], b[ok][:, :, None])[:, :, 0]
+        Y += step
+        if not np.any(np.abs(step) > tol_mm):
+            break
+    return Y
+
+
+def _movable(cam) -> bool:
+    return hasattr(cam, "rvec") or getattr(cam, "model", None) == "polynomial"
+
+
 def hold_gauge(rig, reference, grid_or_bounds: object, *,
-               n_points: tuple[int, int, int] = (5, 5, 3)):
+               n_points: tuple[int, int, int] = (5, 5, 3), motion: str = "auto"):
     """Move all cameras of ``rig`` together to where they change ``reference`` the least.
 
-    Self-calibration cannot see a motion of the world common to every camera
-    (a similarity ``X -> sigma Q X + s``: rotation, shift and scale). This
-    picks that motion by least squares, so that ``rig`` projects the volume's
-    lattice points as close as it can to where ``reference`` projects them,
-    and applies it to every camera: the disparities between the cameras stay
-    as they are, and the world frame stays the reference's. Only pinhole
-    cameras can be moved; a rig with other models is returned as it is.
+    Self-calibration cannot see a motion of the world common to every camera:
+    it changes no disparity. This picks the common motion ``T`` that brings
+    ``rig`` closest to ``reference`` and replaces every camera ``rig_c`` by
+    ``X -> rig_c(T(X))``: the disparities between the cameras stay as they
+    are, and the world frame stays the reference's.
+
+    ``motion`` says which motions are free:
+
+    ``"similarity"``
+        ``T: X -> sigma Q X + s`` (rotation, shift, scale; 7 parameters),
+        by least squares over a lattice of ``n_points`` spanning the volume
+        and all cameras, minimising ``sum |rig_c(T(X)) - reference_c(X)|^2``.
+        What a rig of pinhole cameras can follow, and all it can.
+    ``"deformation"``
+        Any smooth ``T``, fixed point by point: ``T(X)`` minimises
+        ``sum_c |rig_c(T(X)) - reference_c(X)|^2`` (the point ``rig``
+        triangulates the reference's images of ``X`` to). A rig of polynomial
+        cameras can follow any smooth deformation of the world, seen alike by
+        all cameras (each refit absorbs it), and drifts along those too;
+        the corrected rig then triangulates the reference's images of every
+        point to where the reference puts it.
+    ``"auto"`` (default)
+        ``"deformation"`` when every camera is polynomial, else ``"similarity"``.
+
+    A pinhole camera is moved exactly (its pose, and the scale through its
+    translation; a pinhole rig takes ``"similarity"`` only); a polynomial camera is
+    refit to ``rig_c(T(X))`` on a lattice of its calibrated volume, with its own
+    normalisation. A rig with a camera of another model is returned as it is.
     """
     from scipy.optimize import least_squares
-    from scipy.spatial.transform import Rotation
 
-    if any(not hasattr(cam, "rvec") for cam in rig):
+    if motion not in ("auto", "similarity", "deformation"):
+        raise TomoreconError(f"motion must be 'auto', 'similarity' or 'deformation', got "
+                             f"{motion!r}")
+    if len(reference) != len(rig):
+        raise TomoreconError(f"reference must have as many cameras as rig ({len(rig)}), got "
+                             f"{len(reference)}")
+    if any(not _movable(cam) for cam in rig):
         return rig
+    polynomial = all(getattr(cam, "model", None) == "polynomial" for cam in rig)
+    if motion == "deformation" and not polynomial:
+        raise TomoreconError("motion='deformation' needs a rig of polynomial cameras (a "
+                             "pinhole camera follows a similarity only)")
+    if motion == "deformation" or (motion == "auto" and polynomial):
+        done: dict[bytes, np.ndarray] = {}  # cameras calibrated on one volume share a lattice
+
+        def common(P: np.ndarray) -> np.ndarray:
+            key = P.tobytes()
+            if key not in done:
+                done[key] = _common_motion(rig, reference, P)
+            return done[key]
+
+        return _with_cameras(rig, [_moved_polynomial(cam, common) for cam in rig])
     lo, hi = _bounds(grid_or_bounds)
     X = _volume_points(lo, hi, n_points)
     target = np.concatenate([cam.project(X) for cam in reference])
     size = float(np.linalg.norm(hi - lo))
 
-    def moved(z: np.ndarray) -> list:
-        Q = Rotation.from_rotvec(z[:3] / size).as_matrix()
-        return [_moved_pinhole(cam, Q, z[3:6], math.exp(z[6] / size)) for cam in rig]
+    def moved(z: np.ndarray) -> np.ndarray:
+        Q, s, sigma = _similarity(z, size)
+        return sigma * X @ Q.T + s
 
     def residual(z: np.ndarray) -> np.ndarray:
-        uv = np.concatenate([cam.project(X) for cam in moved(z)])
+        TX = moved(z)
+        uv = np.concatenate([cam.project(TX) for cam in rig])
         r = (uv - target).ravel()
         return np.where(np.isfinite(r), r, 1e6)
 
     # parameters in mm of motion at the volume's scale, so that all are alike
     sol = least_squares(residual, np.zeros(7), method="lm", xtol=1e-12, ftol=1e-12)
-    return _with_cameras(rig, moved(sol.x))
+    Q, s, sigma = _similarity(sol.x, size)
+    return _with_cameras(rig, [
+        _moved_pinhole(cam, Q, s, sigma) if hasattr(cam, "rvec")
+        else _moved_polynomial(cam, lambda P: sigma * P @ Q.T + s) for cam in rig])
 
 
 # --- 6. the iteration --------------------------------------------------------------------
@@ -1091,8 +1206,9 @@ def self_calibrate(rig, images_per_frame: Sequence[Sequence[np.ndarray]],
         if k > 0 and _score(maps[-1]) < eps / 4.0:
             # the matches are now far inside epsilon: shrink it, fewer ghosts
             eps = max(eps * shrink, min(eps_min, eps0))
-        tris = [triangulate_particles(current, d, grid_or_bounds, epsilon_px=eps)
-                for d in detections]
+        geometry = _rig_geometry(current, *_bounds(grid_or_bounds))
+        tris = [triangulate_particles(current, d, grid_or_bounds, epsilon_px=eps,
+                                      _geometry=geometry) for d in detections]
         m = disparity_map(tris, grid_or_bounds, bins=bins, min_count=min_count)
         it = SelfCalIteration(k, eps, m.n_matches, tuple(m.rms_px.tolist()),
                               tuple(m.max_px.tolist()))
