@@ -12,6 +12,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import tomllib
+from pathlib import Path
 
 import cv2
 import numpy as np
@@ -449,3 +450,16 @@ def test_residual_figure_is_written(rig, volume_box, tmp_path):
     assert "RMS" in fig._suptitle.get_text() and "cam1" in fig._suptitle.get_text()
     with pytest.raises(TomoreconError, match=r"path must name a \.png file"):
         residual_figure(cal, tmp_path / "res.jpg")
+
+
+def test_pinhole_fit_keeps_the_better_of_two_starts():
+    """A distorted benchmark4 camera (0.05 px noise) whose DLT start led OpenCV's
+    refinement into a worse minimum: fit RMS 0.13 px instead of the noise's 0.07, and
+    0.096 px off the true camera over the volume. Points saved from
+    benchmarks/bench_calibration.py; the true projections of 500 volume points beside."""
+    data = np.load(Path(__file__).parent / "data" / "pinhole_two_minima.npz")
+    cal = calibrate_camera(data["world"], data["image"], tuple(data["image_size"]),
+                           plane=data["plane"])
+    assert cal.rms_px < 1.2 * math.sqrt(2) * 0.05  # the noise's, as everywhere else
+    err = np.linalg.norm(cal.camera.project(data["test"]) - data["true_test"], axis=1)
+    assert np.sqrt(np.mean(err**2)) < 0.02

@@ -412,11 +412,19 @@ def _fit_pinhole(X, uv, image_size, *, free, tilt, equal_focal, initial, pixel_p
         d0 = np.zeros(14)
         d0[:5] = initial.distortion
         d0[12:] = initial.tilt
+        starts = [(K0, d0)]
     else:
         K0, _, _ = decompose_projection_matrix(direct_linear_transform(X, uv))
         K0[0, 1] = 0.0  # OpenCV's model has no skew
         d0 = np.zeros(14)
         centre = ((image_size[0] - 1) / 2.0, (image_size[1] - 1) / 2.0)
+        # A second start at the image centre: over a narrow field of view the
+        # principal point trades against the rotation, and from the DLT's (moved by
+        # noise) the refinement can settle in a worse minimum (measured: 0.13 px
+        # RMS instead of 0.07 on one distorted camera); the better fit is kept.
+        Kc = K0.copy()
+        Kc[0, 2], Kc[1, 2] = centre
+        starts = [(Kc, d0.copy())]
         if tilt:
             # A tilted sensor acts, to first order, as a principal point shifted by
             # (f tau_y, -f tau_x) (the Scheimpflug condition), and the DLT sees that
@@ -426,13 +434,14 @@ def _fit_pinhole(X, uv, image_size, *, free, tilt, equal_focal, initial, pixel_p
             d0[12] = np.clip(-(K0[1, 2] - centre[1]) / K0[1, 1], -_MAX_TILT_GUESS,
                              _MAX_TILT_GUESS)
             K0[0, 2], K0[1, 2] = centre
-        elif not (0 <= K0[0, 2] <= image_size[0] - 1 and 0 <= K0[1, 2] <= image_size[1] - 1):
-            # A narrow field of view barely separates the principal point from the
-            # rotation, and noise can move the DLT's outside the image, where OpenCV
-            # refuses to start: start from the image centre instead.
-            K0[0, 2], K0[1, 2] = centre
-    if equal_focal:
-        K0[0, 0] = K0[1, 1] = 0.5 * (K0[0, 0] + K0[1, 1])
+            starts = [(K0, d0)]
+        elif 0 <= K0[0, 2] <= image_size[0] - 1 and 0 <= K0[1, 2] <= image_size[1] - 1:
+            # (noise can move the DLT's principal point outside the image, where
+            # OpenCV refuses to start: then the centre is the only start)
+            starts.insert(0, (K0, d0))
+    for K_start, _ in starts:
+        if equal_focal:
+            K_start[0, 0] = K_start[1, 1] = 0.5 * (K_start[0, 0] + K_start[1, 1])
     flags = cv2.CALIB_USE_INTRINSIC_GUESS
     for term, flag in (("k1", cv2.CALIB_FIX_K1), ("k2", cv2.CALIB_FIX_K2),
                        ("k3", cv2.CALIB_FIX_K3)):
@@ -444,19 +453,28 @@ def _fit_pinhole(X, uv, image_size, *, free, tilt, equal_focal, initial, pixel_p
         flags |= cv2.CALIB_TILTED_MODEL
     if equal_focal:
         flags |= cv2.CALIB_FIX_ASPECT_RATIO
-    # the fixed terms stay at the guess: zero, or the initial camera's
-    dist0 = d0 if tilt else d0[:5].copy()
     criteria = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, _LM_ITERATIONS,
                 np.finfo(np.float64).eps)
     # float64 points: OpenCV 5 keeps them (float32 would cost ~1e-5 px at 1000 px)
     obj = [np.ascontiguousarray(X, dtype=np.float64).reshape(-1, 1, 3)]
     img = [np.ascontiguousarray(uv, dtype=np.float64).reshape(-1, 1, 2)]
-    try:
-        _, K, dist, rvecs, tvecs = cv2.calibrateCamera(obj, img, image_size, K0, dist0,
-                                                       flags=flags, criteria=criteria)
-    except cv2.error as exc:
-        raise TomoreconError(f"world: OpenCV could not fit a pinhole camera to these points "
-                             f"({str(exc).strip().splitlines()[-1]})") from None
+    best, error = None, None
+    for K_start, d_start in starts:
+        # the fixed terms stay at the guess: zero, or the initial camera's
+        dist0 = d_start if tilt else d_start[:5].copy()
+        try:
+            fit = cv2.calibrateCamera(obj, img, image_size, K_start, dist0, flags=flags,
+                                      criteria=criteria)
+        except cv2.error as exc:
+            error = exc
+            continue
+        if np.isfinite(fit[0]) and (best is None or fit[0] < best[0]):
+            best = fit
+    if best is None:
+        detail = "" if error is None else f" ({str(error).strip().splitlines()[-1]})"
+        raise TomoreconError(f"world: OpenCV could not fit a pinhole camera to these "
+                             f"points{detail}")
+    _, K, dist, rvecs, tvecs = best
     dist = np.asarray(dist, dtype=np.float64).ravel()
     if not (np.all(np.isfinite(K)) and np.all(np.isfinite(dist))):
         raise TomoreconError("world: the pinhole fit diverged (check the correspondences)")
