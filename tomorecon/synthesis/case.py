@@ -754,14 +754,7 @@ def run_case(case: CaseConfig, *, max_memory: int | None = None) -> SyntheticExp
     ss = np.random.SeedSequence(case.seed)
     rng_seed, rng_img0, rng_img1 = (np.random.default_rng(s) for s in ss.spawn(3))
     lo, hi = grid.bounds
-    contains = None
-    if grid.region is not None:
-        from tomorecon.geometry.volume import region_contains
-
-        region = grid.region
-
-        def contains(p):
-            return region_contains(region, p)
+    contains = _region_test(grid)
     n_pixels = round(float(np.mean([cam.n_pixels for cam in rig])))
     sd = case.seeding
     p0 = seed_particles(lo, hi, count=sd.count, ppp=sd.ppp if sd.count is None else None,
@@ -830,6 +823,20 @@ def calibration_disparity(true_rig: CameraRig, rig: CameraRig,
             "gauge_max_px": g_max.tolist()}, float(shift)
 
 
+def _region_test(grid: VoxelGrid):
+    """Whether points lie in the grid's region, for seeding; None for a box."""
+    if grid.region is None:
+        return None
+    from tomorecon.geometry.volume import region_contains
+
+    region = grid.region
+
+    def contains(p):
+        return region_contains(region, p)
+
+    return contains
+
+
 def render_calibration_frames(case: CaseConfig, n_frames: int, *, rng: RNGLike = None,
                               max_memory: int | None = None) -> tuple[list, list]:
     """Particle images of ``n_frames`` fresh seedings of a case, rendered by its true rig.
@@ -863,14 +870,7 @@ def render_calibration_frames(case: CaseConfig, n_frames: int, *, rng: RNGLike =
     grid = case.volume.build()
     rig = case.rig.build(grid.center)
     lo, hi = grid.bounds
-    contains = None
-    if grid.region is not None:
-        from tomorecon.geometry.volume import region_contains
-
-        region = grid.region
-
-        def contains(p):
-            return region_contains(region, p)
+    contains = _region_test(grid)
     n_pixels = round(float(np.mean([cam.n_pixels for cam in rig])))
     sd, im = case.seeding, case.imaging
     kw = {"diameter_px": im.diameter_px, "background": im.background,

@@ -148,6 +148,26 @@ def _cameras(rig: object) -> tuple[CameraModel, ...]:
                     f"PolynomialCamera) or a non-empty sequence of them, got {type(rig).__name__}")
 
 
+def sensor_range(bit_depth: object, full_scale: object = None) -> tuple[int, int, type]:
+    """``(bit_depth, clip_max, dtype)`` of a sensor: the checked bit depth, the largest
+    count (``full_scale``, at most ``2^bit_depth - 1``, which is its default) and
+    the image dtype (uint8 for 8 bits, uint16 above)."""
+    bit_depth = check_int("bit_depth", bit_depth)
+    if bit_depth not in BIT_DEPTHS:
+        raise TomoreconError(f"bit_depth must be one of {', '.join(map(str, BIT_DEPTHS))}, "
+                             f"got {bit_depth}")
+    top = 2**bit_depth - 1
+    if full_scale is None:
+        clip_max = top
+    else:
+        fs = check_float("full_scale", full_scale, minimum=1.0)
+        if fs > top:
+            raise TomoreconError(f"full_scale must be at most 2^bit_depth - 1 = {top} counts for "
+                                 f"bit_depth {bit_depth}, got {fs:g}")
+        clip_max = math.floor(fs)
+    return bit_depth, clip_max, np.uint8 if bit_depth == 8 else np.uint16
+
+
 def _axis_weights(centre: np.ndarray, first: np.ndarray, n_win: int,
                   sigma: float) -> np.ndarray:
     """Pixel-integrated, window-normalised Gaussian weights, shape (n, n_win).
@@ -298,20 +318,7 @@ def render_images(rig: CameraRig | CameraModel | Iterable[CameraModel],
     gain = check_float("gain", gain, minimum=0.0, strict=True)
     if not isinstance(shot_noise, bool | np.bool_):
         raise TomoreconError(f"shot_noise must be True or False, got {shot_noise!r}")
-    bit_depth = check_int("bit_depth", bit_depth)
-    if bit_depth not in BIT_DEPTHS:
-        raise TomoreconError(f"bit_depth must be one of {', '.join(map(str, BIT_DEPTHS))}, "
-                             f"got {bit_depth}")
-    top = 2**bit_depth - 1
-    if full_scale is None:
-        clip_max = top
-    else:
-        fs = check_float("full_scale", full_scale, minimum=1.0)
-        if fs > top:
-            raise TomoreconError(f"full_scale must be at most 2^bit_depth - 1 = {top} counts for "
-                                 f"bit_depth {bit_depth}, got {fs:g}")
-        clip_max = math.floor(fs)
-    dtype = np.uint8 if bit_depth == 8 else np.uint16
+    bit_depth, clip_max, dtype = sensor_range(bit_depth, full_scale)
     sizes = sorted({f"{cam.width} x {cam.height}" for cam in cams})
     check_memory(render_memory(cams, particles.n, diameter_px, bit_depth),
                  f"rendering {len(cams)} camera image(s) of {', '.join(sizes)} px", max_memory,

@@ -80,7 +80,7 @@ from tomorecon.camera.targets import CalibrationTarget
 from tomorecon.core.checks import RNGLike, as_generator, check_float, check_int
 from tomorecon.core.display import CompactRepr
 from tomorecon.core.errors import TomoreconError
-from tomorecon.synthesis.render import BIT_DEPTHS
+from tomorecon.synthesis.render import sensor_range
 
 __all__ = ["TargetImage", "check_target_depth", "default_target", "plate_pose",
            "render_case_target", "render_target_images"]
@@ -337,19 +337,7 @@ def render_target_images(rig: object, target: CalibrationTarget, *,
     cams = _cameras(rig)
     if not isinstance(target, CalibrationTarget):
         raise TypeError(f"target must be a CalibrationTarget, got {type(target).__name__}")
-    bit_depth = check_int("bit_depth", bit_depth)
-    if bit_depth not in BIT_DEPTHS:
-        raise TomoreconError(f"bit_depth must be one of {', '.join(map(str, BIT_DEPTHS))}, "
-                             f"got {bit_depth}")
-    top = 2**bit_depth - 1
-    if full_scale is None:
-        clip_max = top
-    else:
-        fs = check_float("full_scale", full_scale, minimum=1.0)
-        if fs > top:
-            raise TomoreconError(f"full_scale must be at most 2^bit_depth - 1 = {top} counts "
-                                 f"for bit_depth {bit_depth}, got {fs:g}")
-        clip_max = math.floor(fs)
+    bit_depth, clip_max, dtype = sensor_range(bit_depth, full_scale)
     if dot_intensity is None:
         dot_intensity = 0.5 * clip_max
     dot_intensity = check_float("dot_intensity", dot_intensity, minimum=0.0, strict=True)
@@ -364,7 +352,6 @@ def render_target_images(rig: object, target: CalibrationTarget, *,
                                    maximum=0.5)
     R, t = plate_pose(rotation_deg, offset_mm)
     gen = as_generator(rng)
-    dtype = np.uint8 if bit_depth == 8 else np.uint16
 
     # which dots exist: per level a (ny, nx) mask
     _, ids0 = target.world_points(0)
