@@ -362,14 +362,25 @@ def load_case(path: str | Path) -> CaseConfig:
         Naming the key for an unknown key, a missing one, a wrong unit or a bad value.
     """
     path = Path(path)
+    return parse_case(read_toml_file(path, "case"), path.parent)
+
+
+def read_toml_file(path: str | Path, what: str) -> dict:
+    """The table of a TOML file, with errors that start with ``what`` (``case``, ``target``).
+
+    Raises
+    ------
+    TomoreconError
+        A directory, a missing file, a file that is not text, or not TOML.
+    """
+    path = Path(path)
     if path.is_dir():
-        raise TomoreconError(f"case: {str(path)!r} is a directory, not a case file")
+        raise TomoreconError(f"{what}: {str(path)!r} is a directory, not a {what} file")
     if not path.is_file():
-        raise TomoreconError(f"case: no such file {str(path)!r}")
+        raise TomoreconError(f"{what}: no such file {str(path)!r}")
     try:
-        data = tomllib.loads(path.read_text(encoding="utf-8"))
+        return tomllib.loads(path.read_text(encoding="utf-8"))
     except UnicodeDecodeError:
-        raise TomoreconError(f"case: {str(path)!r} is not a text (TOML) file") from None
+        raise TomoreconError(f"{what}: {str(path)!r} is not a text (TOML) file") from None
     except tomllib.TOMLDecodeError as exc:
-        raise TomoreconError(f"case: {path.name} is not valid TOML ({exc})") from None
-    return parse_case(data, path.parent)
+        raise TomoreconError(f"{what}: {path.name} is not valid TOML ({exc})") from None

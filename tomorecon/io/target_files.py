@@ -46,7 +46,6 @@ from __future__ import annotations
 
 import re
 import string
-import tomllib
 from collections.abc import Sequence
 from glob import escape as glob_escape
 from glob import glob
@@ -56,6 +55,7 @@ import numpy as np
 
 from tomorecon.camera.targets import CalibrationTarget
 from tomorecon.core.errors import TomoreconError
+from tomorecon.io.cases import read_toml_file
 from tomorecon.io.writers import atomic_path, save_npz
 
 __all__ = ["IMAGE_SUFFIXES", "TARGET_HEADER", "load_target", "parse_target",
@@ -80,17 +80,7 @@ def load_target(path: str | Path) -> CalibrationTarget:
         Naming the file, and the key for an unknown, missing or bad one.
     """
     path = Path(path)
-    if path.is_dir():
-        raise TomoreconError(f"target: {str(path)!r} is a directory, not a target file")
-    if not path.is_file():
-        raise TomoreconError(f"target: no such file {str(path)!r}")
-    try:
-        data = tomllib.loads(path.read_text(encoding="utf-8"))
-    except UnicodeDecodeError:
-        raise TomoreconError(f"target: {str(path)!r} is not a text (TOML) file") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise TomoreconError(f"target: {path.name} is not valid TOML ({exc})") from None
-    return parse_target(data, where=path.name)
+    return parse_target(read_toml_file(path, "target"), where=path.name)
 
 
 def save_target(target: CalibrationTarget, path: str | Path) -> Path:

@@ -16,6 +16,7 @@ from typing import Protocol, runtime_checkable
 
 import numpy as np
 
+from tomorecon.camera.model import check_points
 from tomorecon.core.checks import check_float, check_int
 from tomorecon.core.display import CompactRepr, short_value
 from tomorecon.core.errors import TomoreconError
@@ -40,13 +41,11 @@ def _vector(name: str, value: object, *, nonzero: bool = False) -> Vector:
 
 
 def _points(points: object) -> np.ndarray:
-    arr = np.asarray(points, dtype=np.float64)
-    if arr.ndim != 2 or arr.shape[1] != 3:
+    P = np.asarray(points)
+    if P.ndim != 2:  # a flow takes (N, 3) only, not one point as 3 numbers
         raise TomoreconError(f"points must have shape (N, 3) (world coordinates in mm), "
-                             f"got {arr.shape}")
-    if not np.all(np.isfinite(arr)):
-        raise TomoreconError("points must be finite")
-    return arr
+                             f"got {P.shape}")
+    return check_points(P)
 
 
 def _time(t: object) -> float:

@@ -168,6 +168,23 @@ def sensor_range(bit_depth: object, full_scale: object = None) -> tuple[int, int
     return bit_depth, clip_max, np.uint8 if bit_depth == 8 else np.uint16
 
 
+def sensor_counts(signal: np.ndarray, *, background: float, shot_noise: bool, gain: float,
+                  read_noise: float, clip_max: int, dtype: type,
+                  rng: np.random.Generator) -> np.ndarray:
+    """What the sensor records of a noise-free signal (steps 2 to 5 of the image model).
+
+    Background added, shot noise (Poisson of ``(S + background) * gain``, over
+    ``gain``), Gaussian read noise, rounding half to even and clipping to
+    ``[0, clip_max]``; draws from ``rng`` in that order.
+    """
+    value = signal + background
+    if shot_noise:
+        value = rng.poisson(value * gain) / gain
+    if read_noise > 0:
+        value = value + rng.normal(0.0, read_noise, size=value.shape)
+    return np.clip(np.rint(value), 0, clip_max).astype(dtype)
+
+
 def _axis_weights(centre: np.ndarray, first: np.ndarray, n_win: int,
                   sigma: float) -> np.ndarray:
     """Pixel-integrated, window-normalised Gaussian weights, shape (n, n_win).
@@ -341,13 +358,9 @@ def render_images(rig: CameraRig | CameraModel | Iterable[CameraModel],
                            & (uv[:, 0] >= -0.5) & (uv[:, 0] < width - 0.5)
                            & (uv[:, 1] >= -0.5) & (uv[:, 1] < height - 0.5))
             signal = _render_signal(uv, inten, (height, width), sigma)
-            value = signal + background
-            if shot_noise:
-                value = gen.poisson(value * gain) / gain
-            if read_noise > 0:
-                value = value + gen.normal(0.0, read_noise, size=value.shape)
-            image = np.clip(np.rint(value), 0, clip_max).astype(dtype)
-            del value
+            image = sensor_counts(signal, background=background, shot_noise=shot_noise,
+                                  gain=gain, read_noise=read_noise, clip_max=clip_max,
+                                  dtype=dtype, rng=gen)
             n_visible = int(np.count_nonzero(visible))
             ppp = n_visible / cam.n_pixels
             visible.flags.writeable = False

@@ -80,7 +80,7 @@ from tomorecon.camera.targets import CalibrationTarget
 from tomorecon.core.checks import RNGLike, as_generator, check_float, check_int
 from tomorecon.core.display import CompactRepr
 from tomorecon.core.errors import TomoreconError
-from tomorecon.synthesis.render import sensor_range
+from tomorecon.synthesis.render import sensor_counts, sensor_range
 
 __all__ = ["TargetImage", "check_target_depth", "default_target", "plate_pose",
            "render_case_target", "render_target_images"]
@@ -394,12 +394,9 @@ def render_target_images(rig: object, target: CalibrationTarget, *,
             signal = dot_intensity * cover.reshape(height, b, width, b).mean(axis=(1, 3),
                                                                              dtype=np.float64)
             del cover
-            value = signal + background
-            if shot_noise:
-                value = gen.poisson(value * gain) / gain
-            if read_noise > 0:
-                value = value + gen.normal(0.0, read_noise, size=value.shape)
-            image = np.clip(np.rint(value), 0, clip_max).astype(dtype)
+            image = sensor_counts(signal, background=background, shot_noise=shot_noise,
+                                  gain=gain, read_noise=read_noise, clip_max=clip_max,
+                                  dtype=dtype, rng=gen)
             uv = np.asarray(cam.project(world_rig), dtype=np.float64)
             with np.errstate(invalid="ignore"):
                 in_frame = (np.isfinite(uv).all(axis=1) & (uv[:, 0] >= -0.5)
