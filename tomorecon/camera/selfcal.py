@@ -765,6 +765,15 @@ def disparity_map(triangulations: Triangulation | Sequence[Triangulation],
     n_cam = tris[0].indices.shape[1]
     X = np.concatenate([t.points for t in tris])
     D = np.concatenate([t.disparity for t in tris]) if X.shape[0] else np.zeros((0, n_cam, 2))
+    return _pooled_map(X, D, lo, hi, bins, eps, radius, min_count)
+
+
+def _pooled_map(X: np.ndarray, D: np.ndarray, lo: np.ndarray, hi: np.ndarray,
+                bins: tuple[int, int, int], eps: float, radius: float,
+                min_count: int) -> DisparityMap:
+    """:func:`disparity_map` of pooled points (M, 3) and disparities (M, n_cameras, 2),
+    float32 or float64 (each bin's histogram is taken in float64)."""
+    n_cam = D.shape[1]
     ijk = np.floor((X - lo) / (hi - lo) * np.array(bins)).astype(np.int64)
     ijk = np.clip(ijk, 0, np.array(bins) - 1)
     flat = np.ravel_multi_index(ijk.T, bins) if X.shape[0] else np.zeros(0, np.int64)
@@ -780,7 +789,7 @@ def disparity_map(triangulations: Triangulation | Sequence[Triangulation],
             continue
         sel = order[starts[k]:starts[k + 1]]
         for c in range(n_cam):
-            centre, n_peak = _histogram_peak(D[sel, c], extent, radius)
+            centre, n_peak = _histogram_peak(D[sel, c].astype(np.float64), extent, radius)
             peak[c, k] = n_peak
             if n_peak >= min_count:
                 disp[c, k] = centre
@@ -1207,9 +1216,21 @@ def self_calibrate(rig, images_per_frame: Sequence[Sequence[np.ndarray]],
             # the matches are now far inside epsilon: shrink it, fewer ghosts
             eps = max(eps * shrink, min(eps_min, eps0))
         geometry = _rig_geometry(current, *_bounds(grid_or_bounds))
-        tris = [triangulate_particles(current, d, grid_or_bounds, epsilon_px=eps,
-                                      _geometry=geometry) for d in detections]
-        m = disparity_map(tris, grid_or_bounds, bins=bins, min_count=min_count)
+        # frame by frame, each kept only as its points and disparities in float32
+        # (44 bytes a match against 184 for a Triangulation: at 0.06 ppp on 1024 px
+        # images, 2.4 million matches a frame, mostly ghosts, at the first epsilon)
+        points, disparities = [], []
+        for d in detections:
+            t = triangulate_particles(current, d, grid_or_bounds, epsilon_px=eps,
+                                      _geometry=geometry)
+            points.append(t.points.astype(np.float32))
+            disparities.append(t.disparity.astype(np.float32))
+            del t
+        lo, hi = _bounds(grid_or_bounds)
+        m = _pooled_map(np.concatenate(points), np.concatenate(disparities), lo, hi,
+                        _check_bins(bins), eps, float(np.clip(eps / 4.0, 0.2, 0.5)),
+                        min_count)
+        del points, disparities
         it = SelfCalIteration(k, eps, m.n_matches, tuple(m.rms_px.tolist()),
                               tuple(m.max_px.tolist()))
         history.append(it)
