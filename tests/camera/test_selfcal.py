@@ -315,3 +315,21 @@ def test_polynomial_self_calibration_restores_smart_quality(poly_miscal):
          for name, rig in (("true", exp.true_rig), ("self-calibrated", res.rig))}
     msg = ", ".join(f"Q {k} {v:.3f}" for k, v in q.items())
     assert abs(q["self-calibrated"] - q["true"]) < 0.02, msg
+
+
+def test_triangulation_in_blocks_is_triangulation_in_one(monkeypatch):
+    """Blocks bound the epipolar search's memory; they must not change a single match."""
+    import tomorecon.camera.selfcal as S
+
+    case = load_case("data_synth/benchmark4_miscal.toml")
+    frames, _ = render_calibration_frames(case, 1, rng=3)
+    rig = used_rig(case)
+    dets = [S.detect_particles(np.asarray(im, float))[0] for im in frames[0]]
+    monkeypatch.setattr(S, "_SAMPLES_PER_BLOCK", 1 << 40)
+    monkeypatch.setattr(S, "_DETECTIONS_PER_BLOCK", 1 << 40)
+    one = S.triangulate_particles(rig, dets, case.volume.build(), epsilon_px=2.0)
+    monkeypatch.setattr(S, "_SAMPLES_PER_BLOCK", 5000)  # ~60 blocks here
+    many = S.triangulate_particles(rig, dets, case.volume.build(), epsilon_px=2.0)
+    assert one.n_matches > 1000
+    for key in ("points", "indices", "detected", "reprojected"):
+        np.testing.assert_array_equal(getattr(many, key), getattr(one, key))

@@ -431,6 +431,14 @@ def _rig_geometry(rig: Sequence, lo: np.ndarray, hi: np.ndarray) -> tuple[int, i
     return a, b, _mm_per_px(rig[0], (lo + hi) / 2)
 
 
+#: Epipolar samples, and detections of the first camera, of one block of
+#: :func:`triangulate_particles`: they bound its memory (measured on 1024 px images
+#: at 0.06 ppp, epsilon 2 px: 4.3 GB in one block of 33,800 detections, most of it the
+#: extension of 2 million candidate pairs to the other cameras).
+_SAMPLES_PER_BLOCK = 1 << 21
+_DETECTIONS_PER_BLOCK = 4096
+
+
 def triangulate_particles(rig: Sequence, detections: Sequence[np.ndarray],
                           grid_or_bounds: object, *, epsilon_px: float = 2.0,
                           margin: float = 0.05, max_samples: int = 400,
@@ -524,47 +532,61 @@ def triangulate_particles(rig: Sequence, detections: Sequence[np.ndarray],
     # within 2 epsilon (one cell) of a sample
     n_s = int(min(max_samples, max(2, math.ceil(float(length.max(initial=0.0)) / cell) + 1)))
     f = np.linspace(0.0, 1.0, n_s)
-    s = s0[hit, None] + (s1[hit] - s0[hit])[:, None] * f[None, :]
-    pts = oa[hit, None, :] + s[..., None] * da[hit, None, :]
-    q = cam_b.project(pts.reshape(-1, 3))
-    qi, pj = index[b].neighbours(q)
-    if qi.size == 0:
-        return empty
-    keys = np.unique(hit[qi // n_s] * dets[b].shape[0] + pj)
-    ia, ib = keys // dets[b].shape[0], keys % dets[b].shape[0]
-    # pairs: intersect, reproject, keep those within epsilon inside the volume
-    ob, db = rays[b][0][ib], rays[b][1][ib]
-    X = _intersect_lines(np.stack([oa[ia], ob], 1), np.stack([da[ia], db], 1))
-    ok = np.all(np.isfinite(X), axis=1) & np.all((X >= lo_s) & (X <= hi_s), axis=1)
-    ia, ib, X = ia[ok], ib[ok], X[ok]
-    keep = ((np.linalg.norm(cam_a.project(X) - dets[a][ia], axis=1) <= eps)
-            & (np.linalg.norm(cam_b.project(X) - dets[b][ib], axis=1) <= eps))
-    ia, ib, X = ia[keep], ib[keep], X[keep]
-    # the other cameras one by one: every detection within 2 epsilon of the current
-    # point's projection extends the match; the point is re-intersected with the new line
-    # of sight and the match kept while it reprojects within epsilon in every camera so far
-    idx = np.full((ia.size, n_cam), -1, np.int64)
-    idx[:, a], idx[:, b] = ia, ib
-    pair = np.arange(ia.size)
-    used = [a, b]
-    for c in range(n_cam):
-        if c in (a, b) or idx.shape[0] == 0:
-            continue
-        q = rig[c].project(X)
-        qi, pj = index[c].neighbours(q)
-        near = np.linalg.norm(dets[c][pj] - q[qi], axis=1) <= cell
-        qi, pj = qi[near], pj[near]
-        idx, pair = idx[qi], pair[qi]
-        idx[:, c] = pj
-        used.append(c)
-        uv = np.stack([dets[k][idx[:, k]] for k in used], axis=1)
-        X = intersect(used, idx)
-        rep = np.stack([rig[k].project(X) for k in used], axis=1)
-        ok = np.all(np.linalg.norm(rep - uv, axis=2) <= eps, axis=1) & np.all(
-            np.isfinite(X), axis=1)
-        idx, pair, X = idx[ok], pair[ok], X[ok]
+
+    def match_block(hit: np.ndarray):
+        """The matches whose camera-a detection is in ``hit`` (ascending indices)."""
+        s = s0[hit, None] + (s1[hit] - s0[hit])[:, None] * f[None, :]
+        pts = oa[hit, None, :] + s[..., None] * da[hit, None, :]
+        q = cam_b.project(pts.reshape(-1, 3))
+        qi, pj = index[b].neighbours(q)
+        if qi.size == 0:
+            return np.zeros((0, n_cam), np.int64), np.zeros((0, 3))
+        keys = np.unique(hit[qi // n_s] * dets[b].shape[0] + pj)
+        ia, ib = keys // dets[b].shape[0], keys % dets[b].shape[0]
+        # pairs: intersect, reproject, keep those within epsilon inside the volume
+        ob, db = rays[b][0][ib], rays[b][1][ib]
+        X = _intersect_lines(np.stack([oa[ia], ob], 1), np.stack([da[ia], db], 1))
+        ok = np.all(np.isfinite(X), axis=1) & np.all((X >= lo_s) & (X <= hi_s), axis=1)
+        ia, ib, X = ia[ok], ib[ok], X[ok]
+        keep = ((np.linalg.norm(cam_a.project(X) - dets[a][ia], axis=1) <= eps)
+                & (np.linalg.norm(cam_b.project(X) - dets[b][ib], axis=1) <= eps))
+        ia, ib, X = ia[keep], ib[keep], X[keep]
+        # the other cameras one by one: every detection within 2 epsilon of the current
+        # point's projection extends the match; the point is re-intersected with the new line
+        # of sight and the match kept while it reprojects within epsilon in every camera so far
+        idx = np.full((ia.size, n_cam), -1, np.int64)
+        idx[:, a], idx[:, b] = ia, ib
+        used = [a, b]
+        for c in range(n_cam):
+            if c in (a, b) or idx.shape[0] == 0:
+                continue
+            q = rig[c].project(X)
+            qi, pj = index[c].neighbours(q)
+            near = np.linalg.norm(dets[c][pj] - q[qi], axis=1) <= cell
+            qi, pj = qi[near], pj[near]
+            idx = idx[qi]
+            idx[:, c] = pj
+            used.append(c)
+            uv = np.stack([dets[k][idx[:, k]] for k in used], axis=1)
+            X = intersect(used, idx)
+            rep = np.stack([rig[k].project(X) for k in used], axis=1)
+            ok = np.all(np.linalg.norm(rep - uv, axis=2) <= eps, axis=1) & np.all(
+                np.isfinite(X), axis=1)
+            idx, X = idx[ok], X[ok]
+        return idx, X
+
+    # in blocks of camera a's detections, so that the epipolar samples of one block
+    # (24 + 16 bytes each, and their neighbours) and its candidate matches stay bounded
+    # whatever the seeding; the matches sorted by their detections, so that the result
+    # does not depend on the blocks (a test holds one block and many to the same arrays)
+    step = max(1, min(_SAMPLES_PER_BLOCK // n_s, _DETECTIONS_PER_BLOCK))
+    parts = [match_block(hit[i:i + step]) for i in range(0, hit.size, step)]
+    idx = np.concatenate([p[0] for p in parts])
+    X = np.concatenate([p[1] for p in parts])
+    order = np.lexsort(idx.T[::-1])
+    idx, X = idx[order], X[order]
     inside = np.all((X >= lo_m) & (X <= hi_m), axis=1)
-    idx, pair, X = idx[inside], pair[inside], X[inside]
+    idx, X = idx[inside], X[inside]
     if idx.shape[0] == 0:
         return empty
     uv = np.stack([dets[c][idx[:, c]] for c in range(n_cam)], axis=1)
