@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from tomorecon.cli._common import UsageError
 from tomorecon.cli.selfcal_cmd import add_selfcal_command
 from tomorecon.core.errors import TomoreconError
 from tomorecon.io.cases import load_case
@@ -56,7 +57,7 @@ def test_selfcal_bad_arguments(tmp_path):
         _run(["--case", str(CASE), "-o", str(tmp_path / "rig.txt")])
     with pytest.raises(TomoreconError, match="argument --case: no such file"):
         _run(["--case", str(tmp_path / "none.toml"), "-o", str(tmp_path / "r.toml")])
-    with pytest.raises(TomoreconError, match="argument --rig: no such file"):
+    with pytest.raises(UsageError, match="argument --rig: no such rig file"):
         _run(["--case", str(CASE), "--rig", str(tmp_path / "none.toml"),
               "-o", str(tmp_path / "r.toml")])
     with pytest.raises(SystemExit):

@@ -19,29 +19,26 @@ import numpy as np
 from tomorecon.core.errors import TomoreconError
 
 
+def _coordinates(name: str, value: object, width: int, what: str) -> np.ndarray:
+    """``value`` as a finite float64 array (N, width); one row may be given as ``width`` numbers."""
+    arr = np.asarray(value, dtype=np.float64)
+    if arr.ndim == 1 and arr.shape[0] == width:
+        arr = arr[None, :]
+    if arr.ndim != 2 or arr.shape[1] != width:
+        raise TomoreconError(f"{name} must have shape (N, {width}) ({what}), got {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        raise TomoreconError(f"{name} must be finite")
+    return arr
+
+
 def check_points(points: object) -> np.ndarray:
     """World points as a finite float64 array of shape (N, 3) (or one point as 3 numbers)."""
-    arr = np.asarray(points, dtype=np.float64)
-    if arr.ndim == 1 and arr.shape[0] == 3:
-        arr = arr[None, :]
-    if arr.ndim != 2 or arr.shape[1] != 3:
-        raise TomoreconError(f"points must have shape (N, 3) (world coordinates in mm), "
-                             f"got {arr.shape}")
-    if not np.all(np.isfinite(arr)):
-        raise TomoreconError("points must be finite")
-    return arr
+    return _coordinates("points", points, 3, "world coordinates in mm")
 
 
 def check_pixels(pixels: object) -> np.ndarray:
     """Pixel coordinates as a finite float64 array of shape (N, 2)."""
-    uv = np.asarray(pixels, dtype=np.float64)
-    if uv.ndim == 1 and uv.shape[0] == 2:
-        uv = uv[None, :]
-    if uv.ndim != 2 or uv.shape[1] != 2:
-        raise TomoreconError(f"pixels must have shape (N, 2) (u, v in px), got {uv.shape}")
-    if not np.all(np.isfinite(uv)):
-        raise TomoreconError("pixels must be finite")
-    return uv
+    return _coordinates("pixels", pixels, 2, "u, v in px")
 
 
 @runtime_checkable

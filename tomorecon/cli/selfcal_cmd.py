@@ -6,7 +6,7 @@ import argparse
 import math
 from pathlib import Path
 
-from tomorecon.cli._common import UsageError
+from tomorecon.cli._common import UsageError, load_rig_option
 from tomorecon.core.errors import TomoreconError
 
 
@@ -120,7 +120,7 @@ def _cameras_line(values) -> str:
 def run_selfcal(args: argparse.Namespace) -> int:
     from tomorecon.camera.selfcal import self_calibrate
     from tomorecon.io.cases import load_case
-    from tomorecon.io.rig_files import load_rig, save_rig
+    from tomorecon.io.rig_files import save_rig
     from tomorecon.io.writers import atomic_path
     from tomorecon.synthesis.case import render_calibration_frames, used_rig
 
@@ -141,9 +141,7 @@ def run_selfcal(args: argparse.Namespace) -> int:
     grid = case.volume.build()
     true_rig = case.rig.build(grid.center)
     if args.rig is not None:
-        if not Path(args.rig).is_file():
-            raise TomoreconError(f"argument --rig: no such file {args.rig!r}")
-        rig = load_rig(args.rig)
+        rig = load_rig_option(args.rig)
         if len(rig) != len(true_rig):
             raise TomoreconError(f"argument --rig: the rig has {len(rig)} cameras, the case "
                                  f"{len(true_rig)}")
