@@ -1,4 +1,4 @@
-"""The protocols the stages meet at: projectors and result stores.
+"""The protocols the stages meet at: projectors, frame sources and result stores.
 
 A stage that needs a projector or a store asks for one of these protocols, not
 for a class, so a stored matrix, a lattice geometry, a camera weight matrix or a
@@ -13,7 +13,7 @@ from typing import Protocol, runtime_checkable
 import numpy as np
 import scipy.sparse as sp
 
-__all__ = ["Projector", "ResultStore"]
+__all__ = ["FrameSource", "Projector", "ResultStore"]
 
 
 @runtime_checkable
@@ -97,4 +97,49 @@ class ResultStore(Protocol):
 
     def add(self, row: dict) -> None:
         """Store one row, durably, before returning."""
+        ...
+
+
+@runtime_checkable
+class FrameSource(Protocol):
+    """Where the camera images of a series of frames come from.
+
+    Recorded images on disk (:class:`tomorecon.io.frame_files.ImageSeries`) and a
+    synthetic case rendered frame by frame
+    (:class:`tomorecon.synthesis.frames.CaseFrames`) are both frame sources, so
+    preprocessing, reconstruction and the time series work on either. A source
+    is cheap to pickle (it holds paths or a case, never open files or images),
+    so a Dask worker can take it and read its own frames.
+
+    Attributes
+    ----------
+    camera_names : tuple of str
+        One per camera, in the order of the images :meth:`read` returns (the
+        rig's order once the source is matched to a rig).
+    image_shapes : tuple of (int, int)
+        Each camera's image array shape ``(height, width)``.
+    frames : tuple of int
+        The frame numbers the source holds, ascending.
+    bit_depth : int
+        Bits per sample of the recorded images (8, 12 or 16; 16 for float data).
+    """
+
+    @property
+    def camera_names(self) -> tuple[str, ...]: ...
+
+    @property
+    def image_shapes(self) -> tuple[tuple[int, int], ...]: ...
+
+    @property
+    def frames(self) -> tuple[int, ...]: ...
+
+    @property
+    def bit_depth(self) -> int: ...
+
+    def read(self, frame: int) -> list[np.ndarray]:
+        """Every camera's image of one frame, float32 counts, read only now."""
+        ...
+
+    def describe(self) -> dict:
+        """What the source is, for provenance (JSON-ready: kind, pattern or case, sizes)."""
         ...

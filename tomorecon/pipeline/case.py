@@ -16,7 +16,6 @@ Two paths lead from the images to the volume:
 
 from __future__ import annotations
 
-import dataclasses
 import time
 from dataclasses import dataclass
 
@@ -30,9 +29,10 @@ from tomorecon.core.memory import check_memory, format_count
 from tomorecon.core.threads import using_threads
 from tomorecon.metrics.peaks import ParticleMatch, detect_peaks, match_particles
 from tomorecon.metrics.quality import reconstruction_quality
+from tomorecon.pipeline.frame import reconstruct_images
 from tomorecon.preprocess.background import preprocess
-from tomorecon.projection.active import ActiveSet, find_active_set
-from tomorecon.projection.footprints import ProjectorChoice, reduced_projector
+from tomorecon.projection.active import ActiveSet
+from tomorecon.projection.footprints import ProjectorChoice
 from tomorecon.projection.weights import ImagingSystem, weight_matrix, weight_matrix_memory
 from tomorecon.solvers import SolveResult, solve
 from tomorecon.synthesis.case import CaseConfig, SyntheticExperiment, run_case
@@ -139,11 +139,6 @@ _SOLVE_PER_NNZ = 72
 
 
 PROJECTORS = ("auto", "stored", "onthefly", "full")
-#: Working memory of an iterative solve on the reduced path, per active voxel and per
-#: active ray (the solution, its start, the back projection and the update's
-#: temporaries in float64; the forward products, ratios and per-part buffers).
-_RED_PER_VOXEL = 48
-_RED_PER_RAY = 8 * 12
 #: The full weight matrix is built for the seeding thresholds only up to this size.
 _THRESHOLD_MATRIX_BYTES = 2 << 30
 
@@ -244,27 +239,15 @@ def _reconstruct_case(case, method, frame, experiment, thresholds, system, proje
         q = reconstruction_quality(vol, exp.volumes[frame])
         weight_seconds = system.build_seconds
     else:
-        active = find_active_set(exp.rig, g, imgs, zt, footprint=rc.footprint,
-                                 max_memory=max_memory)
-        timings["active_set"] = time.perf_counter() - t
-        t = time.perf_counter()
-        working = (float(_RED_PER_VOXEL) * active.n_red + float(_RED_PER_RAY) * active.m_red
-                   + 4.0 * g.n_voxels)
-        system, choice = reduced_projector(active, projector, working_bytes=working,
-                                           max_memory=max_memory)
-        timings["weights"] = weight_seconds = time.perf_counter() - t
-        t = time.perf_counter()
-        with progress.task(f"{method} reconstruction", total=None):
-            res = solve(system, active.b, method, reduce=False, **opts)
-        # rays that measured light although every voxel they see is proven empty (noise
-        # above the zero threshold): what the full path's solver reports as dark rays
-        dark = int(np.count_nonzero(system.forward(np.ones(system.n_cells)) == 0))
-        message = res.message + (f"; {dark} ray(s) above zero_tol cross only cells proven "
-                                 f"empty (noise), left unexplained" if dark else "")
-        res = dataclasses.replace(res, info={**res.info, "dark_rays": dark}, message=message)
-        timings["solve"] = time.perf_counter() - t
-        t = time.perf_counter()
-        vol = system.volume(res.x)
+        frame_rec = reconstruct_images(imgs, exp.rig, g, method=method, zero_threshold=zt,
+                                       footprint=rc.footprint, projector=projector,
+                                       max_memory=max_memory, **opts)
+        res, active, choice = frame_rec.result, frame_rec.active, frame_rec.projector
+        system, vol = frame_rec.system, frame_rec.volume
+        ft = frame_rec.timings
+        timings.update(active_set=ft["active_set"], weights=ft["weights"], solve=ft["solve"])
+        weight_seconds = ft["weights"]
+        t = time.perf_counter() - ft["volume"]
         q = sparse_quality(res.x, active.cols, exp.volumes[frame])
     pos, heights = detect_peaks_in_slabs(vol, origin=g.origin, voxel_size=g.voxel_size,
                                          threshold=peak_threshold * float(vol.max())
