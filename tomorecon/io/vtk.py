@@ -1,4 +1,5 @@
-"""VTK files for ParaView: volumes as ImageData (``.vti``), points as PolyData (``.vtp``).
+"""VTK files for ParaView: volumes and fields as ImageData (``.vti``), points as PolyData
+(``.vtp``).
 
 This is tomorecon's one VTK module: every ``.vti`` and ``.vtp`` file it writes
 (``tomorecon synth``, ``tomorecon piv``, the functions below) comes from VTK's
@@ -17,7 +18,9 @@ corner of the grid with the smallest coordinates, mm, and voxel ``(ix, iy, iz)``
 is centred at ``origin + (i + 1/2) voxel_size``, as in
 :class:`tomorecon.geometry.VoxelGrid`. VTK ImageData keeps values at its points,
 which are the voxel centres: the file's ``Origin`` is ``origin + voxel_size / 2``
-and its ``Spacing`` the voxel size.
+and its ``Spacing`` the voxel size. Fields sampled at points rather than in
+voxels (the window centres of a PIV field, :func:`export_field_vtk`) are
+placed by their first point instead, which is the file's ``Origin`` as it is.
 
 PyVista and VTK are imported inside the functions only.
 """
@@ -322,6 +325,137 @@ def export_vectors_vtk(positions: np.ndarray, vectors: np.ndarray, path: str | P
     for key, arr in arrays.items():
         cloud.point_data[key] = arr
     return _write_xml(cloud, out, "vtkXMLPolyDataWriter")
+
+
+def export_field_vtk(path: str | Path, *, origin_mm, spacing_mm,
+                     point_data: Mapping[str, np.ndarray],
+                     field_data: Mapping[str, object] | None = None) -> Path:
+    """Write fields on a regular grid of points (a PIV field) as VTK ImageData (``.vti``).
+
+    ImageData is a structured grid, so ParaView's filters that need the grid's
+    neighbours (Gradient, with its vorticity and Q-criterion options; slices;
+    contours; stream tracers) work on the file directly.
+
+    Parameters
+    ----------
+    path : str or Path
+        A ``.vti`` file; parent folders are created, an existing file is
+        replaced (atomically: never left half-written).
+    origin_mm : array_like, shape (3,)
+        Position of the first point ``[0, 0, 0]``, mm: point ``(i, j, k)`` sits
+        at ``origin_mm + (i, j, k) * spacing_mm``. Unlike the voxel volumes of
+        :func:`export_volume_vtk`, this is a point (a window centre), not a
+        grid corner, and it is the file's ``Origin`` as it is.
+    spacing_mm : float or array_like, shape (3,)
+        Step between neighbouring points along each axis, mm (the window-centre
+        step of a PIV grid), > 0.
+    point_data : mapping of str to array_like
+        At least one array, all on one grid of shape (nx, ny, nz): scalars of
+        shape (nx, ny, nz) or vectors of shape (nx, ny, nz, 3), component ``c``
+        along axis ``c``, stored under their names (for example
+        ``"velocity"``, ``"vorticity"``, ``"Q"``, ``"speed"``,
+        ``"peak_ratio"``). Floats keep float32 when given float32 and are
+        stored as float64 otherwise (NaN and inf are kept: NaN marks a missing
+        value); integers keep their type; booleans (``"replaced"``) become
+        uint8 0 / 1. The first vector array is made the active vectors and the
+        first scalar array the active scalars (ParaView's defaults for glyphs
+        and contours).
+    field_data : mapping of str to str or array_like, optional
+        Arrays of the whole image, as for :func:`export_volume_vtk` (for
+        example ``{"velocity_units": "mm/s"}``).
+
+    Returns
+    -------
+    Path
+        ``path``.
+
+    Raises
+    ------
+    TomoreconError
+        For a bad parameter (named in the message): an empty ``point_data``,
+        arrays of different grids or of another shape, a bad origin or spacing.
+    TypeError
+        When ``point_data`` or ``field_data`` is not a mapping, a name is not a
+        string, or an array does not hold real numbers.
+    OSError
+        When VTK cannot write the file (the target is then left as it was).
+
+    Notes
+    -----
+    Point order in the file is VTK's, x index fastest: ``array[i, j, k]`` is
+    point ``i + nx (j + ny k)``. Compressed appended binary data with a
+    ``UInt64`` header, as every tomorecon ``.vti``.
+    """
+    out = check_suffix(path, ".vti")
+    org = _check_vector3("origin_mm", origin_mm, positive=False)
+    step = _check_vector3("spacing_mm", spacing_mm, positive=True)
+    if not isinstance(point_data, Mapping):
+        raise TypeError(f"point_data must be a mapping of names to arrays, got "
+                        f"{type(point_data).__name__}")
+    if not point_data:
+        raise TomoreconError("point_data must hold at least one array")
+    arrays: dict[str, np.ndarray] = {}
+    shape: tuple[int, ...] | None = None
+    for key, value in point_data.items():
+        if not isinstance(key, str):
+            raise TypeError(f"point_data: names must be strings, got {type(key).__name__}")
+        if not key:
+            raise TomoreconError("point_data: names must be non-empty strings")
+        arr = _point_array(f"point_data[{key!r}]", value)
+        if arr.ndim not in (3, 4) or (arr.ndim == 4 and arr.shape[-1] != 3) or 0 in arr.shape:
+            raise TomoreconError(f"point_data[{key!r}] must have shape (nx, ny, nz) or "
+                                 f"(nx, ny, nz, 3), got {arr.shape}")
+        if shape is None:
+            shape = arr.shape[:3]
+        elif arr.shape[:3] != shape:
+            raise TomoreconError(f"point_data[{key!r}] has grid shape {arr.shape[:3]}, the "
+                                 f"first array {shape}: every array must be on one grid")
+        arrays[key] = arr
+    fields = _field_arrays(field_data)
+    pv = _pyvista()
+    grid = pv.ImageData(dimensions=shape, spacing=tuple(step), origin=tuple(org))
+    vectors = scalars = None
+    for key, arr in arrays.items():
+        if arr.ndim == 4:
+            # x index fastest: (k, j, i) in C order is VTK's point order
+            grid.point_data[key] = np.ascontiguousarray(arr.transpose(2, 1, 0, 3)).reshape(-1, 3)
+            vectors = vectors or key
+        else:
+            grid.point_data[key] = arr.ravel(order="F")
+            scalars = scalars or key
+    if vectors is not None:
+        grid.point_data.active_vectors_name = vectors
+    if scalars is not None:
+        grid.point_data.active_scalars_name = scalars
+    for key, value in fields.items():
+        grid.field_data[key] = value
+    return _write_xml(grid, out, "vtkXMLImageDataWriter")
+
+
+def _check_vector3(name: str, value: object, *, positive: bool) -> np.ndarray:
+    """``value`` as 3 finite floats; when ``positive``, > 0 and one number stands for 3."""
+    try:
+        arr = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError):
+        arr = np.full(1, np.nan)
+    if arr.ndim == 0 and positive and not isinstance(value, bool):
+        arr = np.full(3, float(arr))  # a cubic grid's one step
+    kind = "one or 3 positive numbers" if positive else "3 finite numbers"
+    if arr.shape != (3,) or not np.all(np.isfinite(arr)) or (positive and np.any(arr <= 0)):
+        raise TomoreconError(f"{name} must be {kind} (mm), got {value!r}")
+    return arr
+
+
+def _point_array(name: str, value: object) -> np.ndarray:
+    """A point array as VTK stores it: bool as uint8, float32 kept, other floats as float64."""
+    arr = np.asarray(value)
+    if arr.dtype == np.bool_:
+        return arr.astype(np.uint8)
+    if arr.dtype.kind in "iu" or arr.dtype == np.float32:
+        return arr
+    if arr.dtype.kind == "f":
+        return arr.astype(np.float64)
+    raise TypeError(f"{name} must hold real numbers or booleans, got dtype {arr.dtype}")
 
 
 def _pyvista():

@@ -1,4 +1,4 @@
-"""Off-screen 3D scenes with PyVista: volumes, particles, camera rigs and regions.
+"""Off-screen 3D scenes with PyVista: volumes, particles, camera rigs, regions, vortex cores.
 
 Every function renders without a display (``Plotter(off_screen=True)``) and
 writes a PNG; VTK files for ParaView are written by :mod:`tomorecon.io.vtk`,
@@ -22,6 +22,7 @@ warning of the first attempt is silenced while rendering headless.
 from __future__ import annotations
 
 import os
+import secrets
 import sys
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager, nullcontext
@@ -31,6 +32,7 @@ from typing import Literal
 import numpy as np
 
 from tomorecon.core.checks import (
+    as_real_array,
     check_float,
     check_int,
     check_origin,
@@ -600,3 +602,131 @@ def render_vectors(positions: np.ndarray, vectors: np.ndarray, *, path: str | Pa
     return out
 
 
+
+# --- vortex cores ------------------------------------------------------------------------
+
+#: Default level of :func:`q_isosurface_png`: this fraction of the largest positive Q.
+DEFAULT_Q_FRACTION = 0.2
+#: Colour of the Q iso-surface when it is not coloured by speed (tab10 blue).
+Q_SURFACE_COLOR = "#1f77b4"
+
+
+def _check_grid_axes(x, y, z) -> list[np.ndarray]:
+    coords = []
+    for name, value in (("x", x), ("y", y), ("z", z)):
+        c = np.asarray(value, dtype=np.float64) if not isinstance(value, str) else np.array([])
+        if c.ndim != 1 or c.size < 2 or not np.all(np.isfinite(c)) or np.any(np.diff(c) <= 0):
+            raise TomoreconError(f"{name} must be a 1-D array of at least 2 strictly increasing "
+                                 f"grid coordinates (mm)")
+        coords.append(c)
+    return coords
+
+
+def _atomic_screenshot(pl, path: Path) -> Path:
+    """:func:`_screenshot` under a hidden temporary name, renamed onto ``path`` when complete."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}-{secrets.token_hex(4)}.tmp{path.suffix}")
+    try:
+        pl.screenshot(str(tmp), return_img=False)
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+    return path
+
+
+def q_isosurface_png(x, y, z, q: np.ndarray, path: str | Path, *, level: float | None = None,
+                     velocity: np.ndarray | None = None,
+                     window_size: tuple[int, int] = (900, 700)) -> Path:
+    """The vortex cores of a velocity field: an iso-surface of the Q-criterion, off-screen to a PNG.
+
+    Parameters
+    ----------
+    x, y, z : array_like, shape (nx,), (ny,), (nz,)
+        Grid coordinates along each axis, mm, strictly increasing, at least 2
+        each (the grid may be non-uniform).
+    q : array_like, shape (nx, ny, nz)
+        Q-criterion, 1/s^2 (:func:`tomorecon.piv.q_criterion`); NaN (a missing
+        value) counts as 0, outside any core.
+    path : str or Path
+        The PNG to write (parent folders are created; written under a
+        temporary name and renamed, never left half-written).
+    level : float, optional
+        The iso-value, 1/s^2, strictly between 0 and the largest Q; by default
+        :data:`DEFAULT_Q_FRACTION` (0.2) of the largest positive Q, a common
+        choice that shows the cores without the noise around them.
+    velocity : array_like, shape (nx, ny, nz, 3), optional
+        Velocity, mm/s: the surface is then coloured by speed ``|u|`` (with a
+        colour bar ``"|u| (mm/s)"``); otherwise it is one colour.
+    window_size : (int, int)
+        Image width and height, pixels.
+
+    Returns
+    -------
+    Path
+        ``path``.
+
+    Raises
+    ------
+    TomoreconError
+        For a bad parameter (named in the message), and when Q has no
+        positive value ("no vortex core to draw").
+
+    Notes
+    -----
+    The scene shows the grid's outline and its bounds with axis titles in mm,
+    and an orientation marker, seen from the isometric view.
+    """
+    coords = _check_grid_axes(x, y, z)
+    shape = tuple(c.size for c in coords)
+    qq = np.array(as_real_array("q", q), dtype=np.float64)
+    if qq.shape != shape:
+        raise TomoreconError(f"q must have shape {shape} (one value per grid point of x, y, z), "
+                             f"got {qq.shape}")
+    if np.any(np.isinf(qq)):
+        raise TomoreconError("q must be finite or NaN (missing), found inf")
+    qq[np.isnan(qq)] = 0.0  # a missing value is no evidence of a core
+    q_max = float(qq.max())
+    if q_max <= 0:
+        raise TomoreconError("Q-criterion has no positive value: no vortex core to draw")
+    if level is None:
+        iso = DEFAULT_Q_FRACTION * q_max
+    else:
+        iso = check_float("level", level, minimum=0.0, strict=True)
+        if iso >= q_max:
+            raise TomoreconError(f"level must lie between 0 and the largest Q {q_max:g}, "
+                                 f"got {iso:g}")
+    speed = None
+    if velocity is not None:
+        vel = as_real_array("velocity", velocity)
+        if vel.shape != (*shape, 3):
+            raise TomoreconError(f"velocity must have shape {(*shape, 3)}, got {vel.shape}")
+        speed = np.linalg.norm(vel, axis=-1)
+        if np.any(np.isinf(speed)):
+            raise TomoreconError("velocity must be finite or NaN (missing), found inf")
+    out = _check_png_path(path)
+    size = _check_window_size(window_size)
+    with _off_screen() as pv:
+        grid = pv.RectilinearGrid(*coords)  # points in VTK order, x fastest
+        grid.point_data["Q"] = qq.ravel(order="F")
+        if speed is not None:
+            grid.point_data["|u| (mm/s)"] = speed.ravel(order="F")
+        surface = grid.contour(isosurfaces=[iso], scalars="Q")
+        pl = _new_plotter(pv, size)
+        try:
+            if surface.n_points == 0:  # pragma: no cover - 0 < level < max Q always cuts
+                raise TomoreconError(f"level {iso:g}: the Q iso-surface is empty")
+            if speed is not None:
+                pl.add_mesh(surface, scalars="|u| (mm/s)", cmap="viridis", smooth_shading=True,
+                            scalar_bar_args={"title": "|u| (mm/s)", "color": TEXT_COLOR})
+            else:
+                pl.add_mesh(surface, color=Q_SURFACE_COLOR, smooth_shading=True)
+            pl.add_mesh(grid.outline(), color=REGION_COLOR, line_width=2)
+            pl.show_bounds(xtitle="x (mm)", ytitle="y (mm)", ztitle="z (mm)",
+                           color=TEXT_COLOR, font_size=10)
+            pl.add_axes(color=TEXT_COLOR)
+            _add_title(pl, f"Q = {iso:.3g} 1/s^2")
+            pl.view_isometric()
+            return _atomic_screenshot(pl, out)
+        finally:
+            pl.close()
