@@ -39,15 +39,15 @@ Synthetic target set
 ``dots.npz`` holds, per camera ``C`` and view ``K``: ``C/viewK/points_px``
 (M, 2), ``C/viewK/in_frame`` (M,), and per view ``viewK/world_mm`` (M, 3) and
 ``viewK/ids`` (M, 3) ``(ix, iy, level)``; and ``cameras`` (the names, in rig
-order).
+order). :func:`save_target_images` writes the first two alone (no truth), into a
+folder the caller makes whole: ``tomorecon synth-recording`` writes a
+recording's ``calibration/`` folder with it.
 """
 
 from __future__ import annotations
 
 import re
-import string
 from collections.abc import Sequence
-from glob import escape as glob_escape
 from glob import glob
 from pathlib import Path
 
@@ -56,10 +56,12 @@ import numpy as np
 from tomorecon.camera.targets import CalibrationTarget
 from tomorecon.core.errors import TomoreconError
 from tomorecon.io.cases import read_toml_file
+from tomorecon.io.frame_files import path_pattern
 from tomorecon.io.writers import atomic_path, save_npz
 
 __all__ = ["IMAGE_SUFFIXES", "TARGET_HEADER", "load_target", "parse_target",
-           "read_target_image", "read_target_images", "save_target", "write_target_set"]
+           "read_target_image", "read_target_images", "save_target",
+           "save_target_images", "write_target_set"]
 
 IMAGE_SUFFIXES = (".tif", ".tiff", ".png")
 TARGET_HEADER = ("# tomorecon calibration target. Lengths in mm; the plate defines the world "
@@ -128,32 +130,10 @@ def read_target_image(path: str | Path) -> np.ndarray:
 
 def _pattern_parts(pattern: str) -> tuple[str, re.Pattern]:
     """The glob and the regular expression of a ``{camera}``/``{view}`` pattern."""
-    glob_text, regex = "", ""
-    fields = set()
-    try:
-        parsed = list(string.Formatter().parse(pattern))
-    except ValueError as exc:
-        raise TomoreconError(f"images: bad pattern {pattern!r} ({exc})") from None
-    for literal, name, _spec, _conv in parsed:
-        glob_text += glob_escape(literal)
-        regex += re.escape(literal)
-        if name is None:
-            continue
-        if name not in ("camera", "view"):
-            raise TomoreconError(f"images: the pattern {pattern!r} may hold only {{camera}} "
-                                 f"and {{view}} fields, got {{{name}}}")
-        glob_text += "*"
-        if name in fields:
-            regex += f"(?P={name})"
-        else:
-            regex += "(?P<camera>[^/]+?)" if name == "camera" else r"(?P<view>\d+)"
-        fields.add(name)
-    missing = {"camera", "view"} - fields
-    if missing:
-        raise TomoreconError(f"images: the pattern {pattern!r} needs a {{camera}} and a {{view}} "
-                             f"field, e.g. 'DIR/{{camera}}/view{{view:02d}}.tif'; missing "
-                             f"{', '.join('{' + m + '}' for m in sorted(missing))}")
-    return glob_text, re.compile(regex)
+    glob_text, regex, _fields = path_pattern(
+        pattern, {"camera": "text", "view": "digits"}, required=("camera", "view"),
+        option="images", example="DIR/{camera}/view{view:02d}.tif")
+    return glob_text, regex
 
 
 def read_target_images(pattern: str, target: CalibrationTarget | int) -> dict[str, list]:
@@ -232,34 +212,21 @@ def write_target_set(out_dir: str | Path, target: CalibrationTarget, images: Seq
     Path
         ``out_dir/manifest.json``.
     """
-    import tifffile
-
     from tomorecon.io.output_set import MANIFEST, OutputSet
     from tomorecon.io.rig_files import save_rig
 
-    if not images or not images[0]:
-        raise TomoreconError("images: nothing to write")
-    names = [im.camera_name for im in images[0]]
-    if len(set(names)) != len(names):
-        raise TomoreconError(f"images: camera names must differ, got {names}")
+    names = _camera_names(images)
     truth: dict[str, np.ndarray] = {"cameras": np.array(names)}
+    for view, row in enumerate(images):
+        truth[f"view{view}/world_mm"] = row[0].world
+        truth[f"view{view}/ids"] = row[0].ids
+        for im in row:
+            truth[f"{im.camera_name}/view{view}/points_px"] = im.points_px
+            truth[f"{im.camera_name}/view{view}/in_frame"] = im.in_frame
     with OutputSet(out_dir, "synth-target", overwrite=overwrite,
                    option="argument -o/--out", overwrite_option="--overwrite") as out:
         d = out.dir
-        save_target(target, d / "target.toml")
-        for name in names:
-            (d / name).mkdir()
-        for view, row in enumerate(images):
-            truth[f"view{view}/world_mm"] = row[0].world
-            truth[f"view{view}/ids"] = row[0].ids
-            for im in row:
-                img = np.asarray(im.image)  # 8-bit images as 8-bit files, others 16-bit
-                if img.dtype != np.uint8:
-                    img = img.astype(np.uint16)
-                tifffile.imwrite(d / im.camera_name / f"view{view:02d}.tif", img,
-                                 photometric="minisblack", metadata=None)
-                truth[f"{im.camera_name}/view{view}/points_px"] = im.points_px
-                truth[f"{im.camera_name}/view{view}/in_frame"] = im.in_frame
+        save_target_images(d, target, images)
         (d / "truth").mkdir()
         save_npz(d / "truth" / "dots.npz", **truth)
         if rig is not None:
@@ -268,3 +235,61 @@ def write_target_set(out_dir: str | Path, target: CalibrationTarget, images: Seq
                              "image_pattern": "{camera}/view{view:02d}.tif",
                              **(manifest or {})})
     return out.final(MANIFEST)
+
+
+def _camera_names(images: Sequence) -> list[str]:
+    """The camera names of ``images[view][camera]``, checked to differ."""
+    if not images or not images[0]:
+        raise TomoreconError("images: nothing to write")
+    names = [im.camera_name for im in images[0]]
+    if len(set(names)) != len(names):
+        raise TomoreconError(f"images: camera names must differ, got {names}")
+    return names
+
+
+def save_target_images(folder: str | Path, target: CalibrationTarget,
+                       images: Sequence) -> list[str]:
+    """Write a target and its images into an existing folder, without their truth.
+
+    Writes ``folder/target.toml`` and ``folder/{camera}/view{NN}.tif``: 16-bit
+    TIFF (8-bit for 8-bit images), one per camera and view, the layout
+    :func:`read_target_images` reads with the pattern
+    ``"folder/{camera}/view{view:02d}.tif"``. The part of
+    :func:`write_target_set` that a calibration folder of a recording shares
+    (``tomorecon synth-recording``); the caller makes it whole or not at all
+    (an :class:`~tomorecon.io.output_set.OutputSet`'s folder).
+
+    Parameters
+    ----------
+    folder : str or Path
+        An existing folder without the camera folders.
+    target : CalibrationTarget
+    images : list of list of TargetImage
+        ``images[view][camera]``, from
+        :func:`tomorecon.synthesis.targets.render_target_images`.
+
+    Returns
+    -------
+    list of str
+        The camera names, in the images' order.
+
+    Raises
+    ------
+    TomoreconError
+        For no images or cameras of the same name.
+    """
+    import tifffile
+
+    names = _camera_names(images)
+    d = Path(folder)
+    save_target(target, d / "target.toml")
+    for name in names:
+        (d / name).mkdir()
+    for view, row in enumerate(images):
+        for im in row:
+            img = np.asarray(im.image)  # 8-bit images as 8-bit files, others 16-bit
+            if img.dtype != np.uint8:
+                img = img.astype(np.uint16)
+            tifffile.imwrite(d / im.camera_name / f"view{view:02d}.tif", img,
+                             photometric="minisblack", metadata=None)
+    return names
