@@ -31,20 +31,24 @@ FORBIDDEN = {
 
 #: Where each heavy dependency may be imported (module paths under tomorecon/).
 HEAVY = {
-    "matplotlib": {"viz/figures.py", "viz/calibration_figures.py", "viz/selfcal_figures.py"},
+    "matplotlib": {"viz/figures.py", "viz/calibration_figures.py", "viz/selfcal_figures.py",
+                   "viz/piv_figures.py"},
     "pyvista": {"viz/scene.py", "io/vtk.py"},
     "vtkmodules": {"io/vtk.py"},
     "vtk": {"io/vtk.py"},
     "highspy": {"solvers/_highs.py"},
-    "dask": {"pipeline/phase.py"},
-    "distributed": {"pipeline/phase.py"},
+    "dask": {"pipeline/phase.py", "pipeline/series.py"},
+    "distributed": {"pipeline/phase.py", "pipeline/series.py"},
+    "zarr": {"io/volume_store.py"},
+    "numcodecs": {"io/volume_store.py"},
+    "xarray": set(),
     "cv2": {"camera/pinhole.py", "io/writers.py"},
     "trimesh": {"geometry/volume.py"},
     "tomli_w": {"io/rig_files.py"},
     "numba": {"core/threads.py", "core/sparse_kernels.py", "projection/kernels.py"},
     "llvmlite": set(),
     "rich": {"cli/progress.py"},
-    "tifffile": {"io/target_files.py"},
+    "tifffile": {"io/target_files.py", "io/frame_files.py", "io/recording_files.py"},
 }
 
 #: Compiled-kernel modules: they import numba at import time (its decorators

@@ -17,6 +17,11 @@ from tomorecon.cli import main
 
 DATA = Path(__file__).resolve().parents[2] / "data_synth"
 TINY = str(DATA / "tiny.toml")
+IMAGES = "{dir}/run/{camera}/B{frame:05d}.tif"
+BOX = "-1 1 -1 1 -0.5 0.5 mm"
+#: A complete recorded-form command line (its rig does not exist)
+RECORDED = ["reconstruct", "--rig", "r.toml", "--images", IMAGES, "--volume", BOX, "--voxel",
+            "0.1mm", "-o", "v.zarr"]
 
 
 def _binary_case(tmp: Path) -> str:
@@ -139,6 +144,51 @@ CASES = [
     (["piv", "--case", TINY, "-o", "p", "--overlap", "1.5"], "--overlap"),
     (["piv", "--case", TINY, "-o", "p", "--passes", "0"], "--passes"),
     (["piv", "--case", TINY, "-o", "p", "--sweep-ppp", "0.1,,0.2"], "--sweep-ppp"),
+    # recorded images: reconstruct --images, piv --volumes, synth-recording
+    (["reconstruct", "--images", IMAGES, "--volume", BOX, "--voxel", "0.1mm", "-o", "v.zarr"],
+     "argument --rig: required"),
+    (["reconstruct", "--rig", "r.toml", "--images", IMAGES, "--voxel", "0.1mm", "-o", "v.zarr"],
+     "argument --volume: required"),
+    (["reconstruct", "--rig", "r.toml", "--images", IMAGES, "--volume", BOX, "-o", "v.zarr"],
+     "argument --voxel: required"),
+    (["reconstruct", "--rig", "r.toml", "--images", IMAGES, "--volume", BOX, "--voxel", "0.1mm"],
+     "argument -o/--out: required"),
+    ([*RECORDED[:5], "--volume", "1 0 0 1 0 1 mm", *RECORDED[7:]], "argument --volume"),
+    ([*RECORDED[:5], "--volume", "0 1 0 1 mm", *RECORDED[7:]], "argument --volume"),
+    ([*RECORDED, "--voxel", "0.1"], "argument --voxel"),
+    ([*RECORDED, "--voxel", "-1mm"], "argument --voxel"),
+    ([*RECORDED, "--voxel", "1 deg"], "argument --voxel"),
+    ([*RECORDED, "--dt", "0ms"], "argument --dt"),
+    ([*RECORDED, "--dt", "5 mm"], "argument --dt"),
+    ([*RECORDED, "--subtract-minimum", "sliding:1"], "--subtract-minimum"),
+    ([*RECORDED, "--subtract-minimum", "median"], "--subtract-minimum"),
+    ([*RECORDED, "--smooth", "abc"], "argument --smooth"),
+    ([*RECORDED, "--threshold", "-3"], "argument --threshold"),
+    ([*RECORDED, "--local-background", "1"], "argument --local-background"),
+    ([*RECORDED, "--workers", "-1"], "argument --workers"),
+    ([*RECORDED, "--workers", "2", "--scheduler", "tcp://127.0.0.1:1"], "argument --workers"),
+    ([*RECORDED, "--projector", "full"], "argument --projector"),
+    ([*RECORDED, "--method", "smart", "--sweeps", "0"], "--sweeps"),
+    ([*RECORDED, "--case", TINY], "argument --case: not with --images"),
+    ([*RECORDED, "--write-truth"], "argument --write-truth"),
+    ([*RECORDED], "argument --rig"),  # r.toml does not exist
+    (["reconstruct", "--case", TINY, "--volume", BOX], "argument --volume: only with --images"),
+    (["reconstruct", "--case", TINY, "--workers", "2"], "argument --workers: only with"),
+    (["reconstruct", "--config", "{dir}/nope.toml"], "argument --config"),
+    (["reconstruct", "--config", "{binary}"], "argument --config"),
+    (["piv", "--volumes", "{dir}/nope.zarr", "-o", "v.zarr"], "argument --volumes"),
+    (["piv", "--volumes", "{dir}", "-o", "v.zarr"], "argument --volumes"),
+    (["piv", "--volumes", "v.zarr", "--case", TINY, "-o", "x"], "argument --case: not with"),
+    (["piv", "-o", "x"], "argument --case: required"),
+    (["piv", "--case", TINY, "-o", "p", "--pairs", "0,1"], "argument --pairs: only with"),
+    (["piv", "--case", TINY, "-o", "p", "--figures", "f"], "argument --figures: only with"),
+    (["piv", "--volumes", "v.zarr", "-o", "x", "--rig", "r.toml"], "argument --rig: only with"),
+    (["synth-recording", TINY, "--frames", "1", "-o", "{dir}/run", "--truth", "{dir}/t"],
+     "--frames"),
+    (["synth-recording", TINY, "--frames", "2", "-o", "{dir}/run", "--truth", "{dir}/run"],
+     "--truth"),
+    (["synth-recording", "{dir}/missing.toml", "--frames", "2", "-o", "{dir}/r", "--truth",
+      "{dir}/t"], "missing.toml"),
     (["piv", "--case", TINY, "-o", ""], "--out"),
     # demo and the top level
     (["demo", "-o", ""], "--out"),

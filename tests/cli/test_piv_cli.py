@@ -60,7 +60,7 @@ def test_a_failed_reconstruction_says_so_exits_3_and_writes_nothing(capsys, tmp_
     """Issue 12, class 4 (PIV): an infeasible LP used to exit 0 with 100 % error vectors."""
     import dataclasses
 
-    import tomorecon.pipeline.case as case_mod
+    import tomorecon.pipeline.frame as case_mod  # the reduced path solves there
     from tomorecon.cli.piv_cmd import RUN_FAILED
     from tomorecon.solvers.result import SolveStatus
 

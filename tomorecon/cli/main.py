@@ -26,6 +26,7 @@ from tomorecon.cli.phase_cmds import add_phase_commands
 from tomorecon.cli.piv_cmd import add_piv_command
 from tomorecon.cli.progress import cli_progress
 from tomorecon.cli.reconstruct_cmd import add_reconstruct_command
+from tomorecon.cli.recording_cmd import add_synth_recording_command
 from tomorecon.cli.render_cmd import add_render_command
 from tomorecon.cli.selfcal_cmd import add_selfcal_command
 from tomorecon.cli.synth_cmd import add_synth_command
@@ -59,6 +60,7 @@ def build_parser(width: int | None = None) -> argparse.ArgumentParser:
     add_reconstruct_command(sub, **common)
     add_synth_command(sub, **common)
     add_synth_target_command(sub, **common)
+    add_synth_recording_command(sub, **common)
     add_calibrate_command(sub, **common)
     add_selfcal_command(sub, **common)
     add_phase_commands(sub, **common)

@@ -25,13 +25,15 @@ from tomorecon.cli._common import (
     parse_list,
     pos_int,
 )
+from tomorecon.cli.piv_volumes_cmd import VOLUMES_ONLY, add_volume_arguments, run_piv_volumes
 from tomorecon.core.memory import parse_memory
 
 
 def add_piv_command(sub: argparse._SubParsersAction, **common) -> None:
     p = sub.add_parser(
         "piv", **common,
-        help="volumetric PIV of a synthetic case: reconstruct both frames, correlate, score",
+        help="volumetric PIV: of a synthetic case (reconstruct, correlate, score) or between "
+             "frame pairs of stored volumes",
         description=(
             "Render the image pair of a case, reconstruct both volumes, correlate them by "
             "multi-pass 3D cross-correlation with window deformation, and write the vector field "
@@ -39,13 +41,19 @@ def add_piv_command(sub: argparse._SubParsersAction, **common) -> None:
             "errors against the true flow. --sweep-ppp repeats it at several seedings. OUT is "
             "written whole with manifest.json, or not at all; it may be new, empty or an "
             "earlier piv output, which is replaced whole. Exit status 3: a reconstruction "
-            "did not succeed (e.g. an infeasible LP on noisy images); nothing is written."
+            "did not succeed (e.g. an infeasible LP on noisy images); nothing is written. "
+            "Stored form (--volumes OUT.zarr from 'tomorecon reconstruct --images'): correlate "
+            "frame pairs of the store and write VECTORS.zarr (velocity in mm/s, vorticity, "
+            "Q-criterion on the window-centre grid), a .vti per pair for ParaView and, with "
+            "--figures, a vector slice and a Q-criterion iso-surface per pair."
         ),
     )
-    p.add_argument("--case", required=True, metavar="CASE.toml", help="a synthetic case")
+    p.add_argument("--case", default=None, metavar="CASE.toml",
+                   help="a synthetic case (or --volumes: stored volumes)")
     p.add_argument("--method", choices=("smart", "mart", "lp", "l1"), default=None,
                    help="reconstruction method (default: the case's)")
-    p.add_argument("-o", "--out", required=True, metavar="OUT", help="output folder")
+    p.add_argument("-o", "--out", required=True, metavar="OUT",
+                   help="output folder (--case) or vector store VECTORS.zarr (--volumes)")
     p.add_argument("--overwrite", action="store_true",
                    help="replace OUT whole even if it is not an earlier piv output")
     p.add_argument("--window", type=pos_int, default=None, metavar="W",
@@ -69,6 +77,7 @@ def add_piv_command(sub: argparse._SubParsersAction, **common) -> None:
     p.add_argument("--rig", default=None, metavar="RIG.toml",
                    help="reconstruct both frames with this rig (from 'tomorecon calibrate' or "
                         "'tomorecon selfcal') instead of the case's")
+    add_volume_arguments(p)
     add_memory_argument(p)
     p.set_defaults(func=run_piv_cmd)
 
@@ -78,6 +87,15 @@ RUN_FAILED = 3
 
 
 def run_piv_cmd(args: argparse.Namespace) -> int:
+    if args.volumes is not None:
+        if args.case is not None:
+            raise UsageError("argument --case: not with --volumes (give one or the other)")
+        return run_piv_volumes(args)
+    if args.case is None:
+        raise UsageError("argument --case: required (or --volumes OUT.zarr)")
+    for dest, option in VOLUMES_ONLY:
+        if getattr(args, dest) is not None:
+            raise UsageError(f"argument {option}: only with --volumes (stored volumes)")
     from tomorecon.io.cases import load_case
     from tomorecon.io.output_set import check_target
     from tomorecon.pipeline.piv_case import piv_failures, run_piv_case, seeding_sweep

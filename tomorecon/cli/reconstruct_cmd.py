@@ -17,10 +17,18 @@ from tomorecon.cli._common import (
     parse_int,
     pos_int,
 )
+from tomorecon.cli.series_cmd import add_series_arguments, run_series, series_requested
 from tomorecon.geometry import GEOMETRY_NAMES
 from tomorecon.io.output_set import MANIFEST
 from tomorecon.solvers import METHODS
 
+#: Options of the recorded form only: their dest and how the user names them.
+_SERIES_ONLY = (("volume", "--volume"), ("voxel", "--voxel"), ("frames", "--frames"),
+                ("dt", "--dt"), ("vti", "--vti"), ("workers", "--workers"),
+                ("scheduler", "--scheduler"), ("offset", "--offset"),
+                ("subtract_minimum", "--subtract-minimum"),
+                ("local_background", "--local-background"), ("normalise", "--normalise"),
+                ("smooth", "--smooth"), ("threshold", "--threshold"))
 #: The choices of ``--projector``; ``auto`` is the default.
 PROJECTORS = ("stored", "onthefly", "auto", "full")
 #: The output set of ``reconstruct -o``: its manifest's format is ``tomorecon.reconstruct``.
@@ -40,7 +48,7 @@ def add_reconstruct_command(sub: argparse._SubParsersAction, **common) -> None:
     p = sub.add_parser(
         "reconstruct",
         **common,
-        help="reconstruct a synthetic lattice instance or a camera case",
+        help="reconstruct a lattice instance, a camera case, or recorded images into a Zarr store",
         description=(
             "Lattice form (--geometry, --d, --particles): draw K particles on distinct cells "
             "of a lattice geometry, compute the measurements, reduce the system, reconstruct, "
@@ -51,7 +59,10 @@ def add_reconstruct_command(sub: argparse._SubParsersAction, **common) -> None:
             "Q against the true volume and the run time; with -o OUT also write the volume "
             "(volume.vti for ParaView, volume.npz), report.json and manifest.json. OUT is "
             "written whole or not at all; it may be new, empty or an earlier reconstruct "
-            "output, which is replaced whole."
+            "output, which is replaced whole. Recorded form (--rig RIG.toml --images PATTERN "
+            "--volume BOX --voxel SIZE -o OUT.zarr, or --config RUN.toml): preprocess and "
+            "reconstruct every frame of recorded images into a Zarr store, in parallel on "
+            "Dask; a killed run resumes where it stopped."
         ),
     )
     p.add_argument("--case", default=None, metavar="CASE.toml",
@@ -81,8 +92,8 @@ def add_reconstruct_command(sub: argparse._SubParsersAction, **common) -> None:
                    help="random seed (default 0; a case file has its own)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("-o", "--out", "--output", dest="out", default=None, metavar="OUT",
-                   help="--case only: write volume.vti, volume.npz, report.json and "
-                        "manifest.json to the folder OUT")
+                   help="--case: write volume.vti, volume.npz, report.json and "
+                        "manifest.json to the folder OUT; --images: the Zarr store OUT.zarr")
     p.add_argument("--overwrite", action="store_true",
                    help="replace OUT whole even if it is not an earlier reconstruct output")
     p.add_argument("--write-truth", action="store_true",
@@ -101,12 +112,29 @@ def add_reconstruct_command(sub: argparse._SubParsersAction, **common) -> None:
     p.add_argument("--threads", type=pos_int, default=None, metavar="N",
                    help="--case only: threads of the compiled kernels (default: every "
                         "available core)")
+    add_series_arguments(p)
     add_memory_argument(p)
     p.set_defaults(func=run_reconstruct)
 
 
 
 def run_reconstruct(args: argparse.Namespace) -> int:
+    if series_requested(args):
+        form = "--images" if args.images is not None else "--config"
+        for opt in ("case", "geometry", "d", "particles", "cameras", "layers", "intensity",
+                    "ghost_threshold", "exact_tol", "seed"):
+            if getattr(args, opt) is not None:
+                raise UsageError(f"argument --{opt.replace('_', '-')}: not with {form} "
+                                 f"(recorded images)")
+        for opt in ("perturbed", "write_truth"):
+            if getattr(args, opt):
+                raise UsageError(f"argument --{opt.replace('_', '-')}: not with {form} "
+                                 f"(recorded images have no truth)")
+        return run_series(args)
+    for dest, option in _SERIES_ONLY:
+        if getattr(args, dest) is not None:
+            raise UsageError(f"argument {option}: only with --images or --config (recorded "
+                             f"images)")
     if args.case is not None:
         # the options of lattice instances: a case file says all of this itself
         for opt in ("geometry", "d", "particles", "cameras", "layers", "intensity",

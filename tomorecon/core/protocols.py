@@ -13,7 +13,7 @@ from typing import Protocol, runtime_checkable
 import numpy as np
 import scipy.sparse as sp
 
-__all__ = ["FrameSource", "Projector", "ResultStore"]
+__all__ = ["FrameSource", "FrameStore", "Projector", "ResultStore"]
 
 
 @runtime_checkable
@@ -143,3 +143,30 @@ class FrameSource(Protocol):
     def describe(self) -> dict:
         """What the source is, for provenance (JSON-ready: kind, pattern or case, sizes)."""
         ...
+
+
+@runtime_checkable
+class FrameStore(Protocol):
+    """Where a time series puts one reconstructed volume per frame.
+
+    :class:`tomorecon.io.volume_store.VolumeStore` (Zarr) is one. Workers write
+    volumes (:meth:`write_frame`, each frame its own chunks, so no two workers
+    touch the same file); the process that runs the series marks a frame done
+    (:meth:`mark_done`) only after its volume is written, so a killed run
+    resumes from the frames marked done and rewrites the rest. A store is
+    picklable (it holds a path), so workers open it themselves.
+    """
+
+    @property
+    def frames(self) -> tuple[int, ...]: ...
+
+    @property
+    def shape(self) -> tuple[int, int, int]: ...
+
+    def done_frames(self) -> set[int]: ...
+
+    def write_frame(self, frame: int, volume: np.ndarray) -> None: ...
+
+    def mark_done(self, frame: int, info: dict) -> None: ...
+
+    def read_frame(self, frame: int) -> np.ndarray: ...

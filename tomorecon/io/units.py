@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 import numbers
+import re
 
 from tomorecon.core.errors import TomoreconError
 
@@ -81,3 +82,19 @@ def parse_number(key: str, value: object, *, minimum: float | None = None,
     if minimum is not None and (x <= minimum if strict else x < minimum):
         raise TomoreconError(f"{key}: must be {'>' if strict else '>='} {minimum}, got {value!r}")
     return int(x) if integer else x
+
+
+_NUMBER_UNIT = re.compile(r"\s*([-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?)\s*(\S+)\s*")
+
+
+def parse_quantity_text(key: str, text: object, dimension: str) -> float:
+    """A quantity typed on a command line: ``0.1mm``, ``0.1 mm``, ``1ms``, ``100 um``.
+
+    The same as :func:`parse_quantity` but the space between number and unit is
+    optional.
+    """
+    if isinstance(text, str):
+        m = _NUMBER_UNIT.fullmatch(text)
+        if m is not None:
+            text = f"{m.group(1)} {m.group(2)}"
+    return parse_quantity(key, text, dimension)
