@@ -49,7 +49,12 @@ def test_ruff_is_clean():
     assert proc.returncode == 0, proc.stdout + proc.stderr
 
 
-@pytest.mark.parametrize("script", sorted((ROOT / "examples").glob("*.py")), ids=lambda p: p.name)
+#: Examples with a test of their own, which checks their results too.
+OWN_TEST = {"recorded_experiment.py": "tests/test_recorded_example.py"}
+
+
+@pytest.mark.parametrize("script", sorted(p for p in (ROOT / "examples").glob("*.py")
+                                          if p.name not in OWN_TEST), ids=lambda p: p.name)
 def test_example_runs(script, tmp_path):
     # examples that sweep at scale shrink themselves under TOMORECON_EXAMPLE_SMOKE
     env = {**os.environ, "TOMORECON_EXAMPLE_SMOKE": "1"}

@@ -55,9 +55,13 @@ def test_synth_recording_end_to_end(main, tmp_path, capsys, assert_complete):
                        "-o", "rig.toml"]
     assert cmds[1] == ["tomorecon", "reconstruct", "--rig", "rig.toml",
                        "--images", str(run / "{camera}/B{frame:05d}.tif"),
-                       "--volume", rec["volume"], "--voxel", rec["voxel"], "-o", "volumes.zarr"]
-    assert cmds[2] == ["tomorecon", "piv", "--volumes", "volumes.zarr", "--dt", rec["dt"],
-                       "-o", "vectors.zarr"]
+                       "--volume", rec["volume"], "--voxel", rec["voxel"],
+                       # tiny's cameras: dark level 10 counts, read noise 1 count (zero at 3)
+                       "--offset", "10", "--threshold", "3", "--dt", rec["dt"],
+                       "-o", "volumes.zarr"]
+    assert rec["camera"] == {"dark_level": 10.0, "read_noise": 1.0}
+    assert cmds[2] == ["tomorecon", "piv", "--volumes", "volumes.zarr", "-o", "vectors.zarr",
+                       "--figures", "figures"]
     assert (run / "calibration/target.toml").is_file()
     assert (run / "cam1/B00002.tif").is_file() and not (run / "cam1/B00003.tif").exists()
     # an earlier output of the command is replaced whole, without --overwrite

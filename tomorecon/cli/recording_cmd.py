@@ -101,7 +101,12 @@ def run_synth_recording(args: argparse.Namespace) -> int:
     cal = rec["calibration"]
     print(f"next: tomorecon calibrate --target {q(run / cal['target'])} "
           f"--images {q(run / cal['images'])} -o rig.toml")
+    cam = rec.get("camera", {})
+    pre = ""
+    if "dark_level" in cam and "read_noise" in cam:  # the camera's offset; zero below 3 sigma
+        pre = (f" --offset {cam['dark_level']:g} --threshold {3.0 * cam['read_noise']:g}")
     print(f"      tomorecon reconstruct --rig rig.toml --images {q(run / rec['images'])} "
-          f"--volume {q(rec['volume'])} --voxel {q(rec['voxel'])} -o volumes.zarr")
-    print(f"      tomorecon piv --volumes volumes.zarr --dt {q(rec['dt'])} -o vectors.zarr")
+          f"--volume {q(rec['volume'])} --voxel {q(rec['voxel'])}{pre} --dt {q(rec['dt'])} "
+          f"-o volumes.zarr")
+    print("      tomorecon piv --volumes volumes.zarr -o vectors.zarr --figures figures")
     return 0

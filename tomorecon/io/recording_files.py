@@ -26,6 +26,10 @@ The recording, ``RUN/`` (kind ``synth-recording``)::
     # ...
     volume = "-1.8 1.8 -1.8 1.8 -0.45 0.45 mm"
     voxel = "0.09 mm"
+    # The cameras' dark level and read noise, as a dark image or the data sheet gives them
+    [camera]
+    dark_level = 10.0
+    read_noise = 1.0
 
     [calibration]
     target = "calibration/target.toml"
@@ -72,6 +76,10 @@ __all__ = ["CALIBRATION_IMAGES", "CALIBRATION_TARGET", "IMAGE_PATTERN", "RECORDI
            "RECORDING_KEYS", "check_recording_targets", "read_recording", "recording_image",
            "write_recording"]
 
+#: Above the cameras' dark level and read noise in ``recording.toml``.
+_CAMERA_COMMENT = ("# The cameras' dark level (counts every pixel reads without light) and read "
+                   "noise\n# (counts, RMS), as a dark image or the camera's data sheet gives them "
+                   "(all cameras alike).")
 #: The recording's description, in ``RUN``.
 RECORDING_FILE = "recording.toml"
 #: The frame images, relative to ``RUN``.
@@ -206,9 +214,12 @@ def _recording_text(frames: CaseFrames) -> str:
     acquisition = {"images": IMAGE_PATTERN, "cameras": list(frames.camera_names),
                    "n_frames": len(frames.frames), "dt": f"{frames.case.flow.dt:.10g} s",
                    "bit_depth": int(frames.bit_depth)}
+    im = frames.case.imaging
+    camera = {"camera": {"dark_level": float(im.background), "read_noise": float(im.read_noise)}}
     return "\n".join([
         to_toml(acquisition, header=_HEADER),
         to_toml({"volume": volume, "voxel": voxel}, header=_SETUP_COMMENT),
+        to_toml(camera, header=_CAMERA_COMMENT),
         to_toml({"calibration": {"target": CALIBRATION_TARGET, "images": CALIBRATION_IMAGES}},
                 header=""),
     ])
