@@ -38,8 +38,16 @@ def test_piv_tiny_case_writes_field_and_report(capsys, tmp_path, assert_complete
     # a manifest, written last, lists exactly the set with its checksums
     manifest = assert_complete(tmp_path)
     assert manifest["format"] == "tomorecon.piv" and manifest["method"] == "smart"
-    assert sorted(manifest["files"]) == ["field.csv", "field.npz", "field.png", "field.vtp",
-                                         "report.json", "report.md"]
+    assert sorted(manifest["files"]) == ["field.csv", "field.npz", "field.png", "field.vti",
+                                         "field.vtp", "report.json", "report.md"]
+    # the structured grid: the same vectors, point order x fastest (VTK's), with vorticity
+    grid = pv.read(tmp_path / "field.vti")
+    assert grid.n_points == len(f["velocity_mm_s"])
+    shape = grid.dimensions
+    vel = np.asarray(grid["velocity"]).reshape(shape[2], shape[1], shape[0], 3)
+    np.testing.assert_allclose(vel.transpose(2, 1, 0, 3).reshape(-1, 3), f["velocity_mm_s"],
+                               rtol=1e-6)
+    assert {"vorticity", "Q", "true_velocity"} <= set(grid.point_data.keys())
     assert info["ok"] is True and info["status"] == ["completed", "completed"]
 
 

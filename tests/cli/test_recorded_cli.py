@@ -155,3 +155,76 @@ def test_piv_volumes_writes_vectors_xarray_and_paraview_open(recording, tmp_path
     mesh = pv.read(vti[0])
     assert {"velocity", "vorticity", "Q"} <= set(mesh.point_data.keys())
     assert (tmp_path / "fig" / "slice_00000_00001.png").is_file()
+
+
+def _same_store(a, b, n=N_FRAMES):
+    sa, sb = VolumeStore.open(a), VolumeStore.open(b)
+    assert sa.done_frames() == sb.done_frames() == set(range(n))
+    for f in range(n):
+        np.testing.assert_array_equal(sa.read_frame(f), sb.read_frame(f))
+
+
+def test_a_case_is_a_frame_source_like_the_files(recording, tmp_path, capsys):
+    """``--case -o OUT.zarr`` renders in memory what the TIFF files hold: the same store."""
+    tiff = tmp_path / "tiff.zarr"
+    assert main(_args(recording, tiff, "--workers", "0")) == 0
+    mem = tmp_path / "mem.zarr"
+    assert main(["reconstruct", "--case", str(TINY), "--frames", f"0:{N_FRAMES}", "--workers",
+                 "0", "--sweeps", "20", "-o", str(mem)]) == 0
+    assert "case tiny (synthetic" in capsys.readouterr().out
+    _same_store(tiff, mem)
+
+
+def test_a_run_file_gives_what_the_options_give(recording, tmp_path):
+    opts = tmp_path / "opts.zarr"
+    assert main(_args(recording, opts, "--workers", "0", "--dt", "1ms")) == 0
+    d = recording["dir"]
+    run_file = tmp_path / "run.toml"
+    run_file.write_text(f"""
+rig = "{d / 'rig.toml'}"
+images = "{recording['pattern']}"
+volume = "{recording['box']}"
+voxel = "{recording['voxel']}"
+out = "from_file.zarr"
+dt = "1 ms"
+
+[preprocess]
+offset = {recording['offset']}
+threshold = {recording['threshold']}
+
+[reconstruction]
+method = "smart"
+n_sweeps = 20
+
+[run]
+workers = 0
+""")
+    assert main(["reconstruct", "--config", str(run_file)]) == 0
+    _same_store(opts, tmp_path / "from_file.zarr")
+    # the command line wins over the file
+    assert main(["reconstruct", "--config", str(run_file), "--frames", "0:1", "-o",
+                 str(tmp_path / "one.zarr")]) == 0
+    assert VolumeStore.open(tmp_path / "one.zarr").frames == (0,)
+
+
+def test_a_cluster_named_by_its_scheduler_gives_the_same_store(recording, tmp_path, capsys):
+    from dask.distributed import LocalCluster
+
+    here = tmp_path / "here.zarr"
+    assert main(_args(recording, here, "--workers", "0")) == 0
+    with LocalCluster(n_workers=1, threads_per_worker=1, processes=True,
+                      dashboard_address=":0") as cluster:
+        there = tmp_path / "there.zarr"
+        assert main(_args(recording, there, "--scheduler", cluster.scheduler_address)) == 0
+    assert f"cluster at {cluster.scheduler_address}" in capsys.readouterr().out
+    _same_store(here, there)
+
+
+def test_an_unreachable_scheduler_is_one_line(recording, tmp_path, capsys, monkeypatch):
+    import tomorecon.pipeline.series as series
+
+    monkeypatch.setattr(series, "SCHEDULER_TIMEOUT", "1s")
+    rc = main(_args(recording, tmp_path / "v.zarr", "--scheduler", "tcp://127.0.0.1:9"))
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 2 and len(err) == 1 and "--scheduler" in err[0]
+    assert not (tmp_path / "v.zarr").exists()  # refused before anything was created

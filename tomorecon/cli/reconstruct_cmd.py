@@ -17,7 +17,12 @@ from tomorecon.cli._common import (
     parse_int,
     pos_int,
 )
-from tomorecon.cli.series_cmd import add_series_arguments, run_series, series_requested
+from tomorecon.cli.series_cmd import (
+    add_series_arguments,
+    run_case_series,
+    run_series,
+    series_requested,
+)
 from tomorecon.geometry import GEOMETRY_NAMES
 from tomorecon.io.output_set import MANIFEST
 from tomorecon.solvers import METHODS
@@ -131,6 +136,8 @@ def run_reconstruct(args: argparse.Namespace) -> int:
                 raise UsageError(f"argument --{opt.replace('_', '-')}: not with {form} "
                                  f"(recorded images have no truth)")
         return run_series(args)
+    if args.case is not None and args.out is not None and str(args.out).endswith(".zarr"):
+        return run_case_series(args)  # a synthetic case as a frame source
     for dest, option in _SERIES_ONLY:
         if getattr(args, dest) is not None:
             raise UsageError(f"argument {option}: only with --images or --config (recorded "

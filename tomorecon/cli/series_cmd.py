@@ -206,11 +206,9 @@ def run_series(args: argparse.Namespace) -> int:
     """``reconstruct --images`` / ``--config``: the whole run."""
     from tomorecon.geometry.volume import VoxelGrid
     from tomorecon.io.frame_files import ImageSeries
-    from tomorecon.io.volume_store import VolumeStore
-    from tomorecon.pipeline.series import reconstruct_series, series_frames
+    from tomorecon.pipeline.series import series_frames
 
     s = _settings(args)
-    limit = memory_limit(args)
     rig = load_rig_option(str(s["rig"]))
     try:
         source = ImageSeries(s["images"]).match_rig(rig)
@@ -219,6 +217,87 @@ def run_series(args: argparse.Namespace) -> int:
     frames = series_frames(source.frames, s["frames"], "argument --frames")
     box = s["box"]
     grid = VoxelGrid.from_bounds(box[0::2], box[1::2], s["voxel"])
+    return _run_into_store(args, s, source, rig, grid, frames, box)
+
+
+def run_case_series(args: argparse.Namespace) -> int:
+    """``reconstruct --case CASE.toml -o OUT.zarr``: a synthetic case's frames into a store.
+
+    The case is a frame source like recorded images
+    (:class:`tomorecon.synthesis.frames.CaseFrames`: frame k is frame 0's
+    particles advected k time steps), reconstructed with its own rig (or
+    ``--rig``), grid and method; its images are preprocessed as the synthetic
+    path does (the background subtracted, zero at the case's zero threshold),
+    unless the preprocessing options say otherwise.
+    """
+    from tomorecon.io.cases import load_case
+    from tomorecon.pipeline.series import series_frames
+    from tomorecon.preprocess import PreprocessConfig
+    from tomorecon.synthesis.frames import CaseFrames
+
+    for dest, option in (("volume", "--volume"), ("voxel", "--voxel")):
+        if getattr(args, dest) is not None:
+            raise UsageError(f"argument {option}: not with --case (the case file gives the "
+                             f"volume)")
+    if args.write_truth:
+        raise UsageError("argument --write-truth: not with a .zarr store (the truth of a case "
+                         "is 'tomorecon synth-recording --truth')")
+    text = args.frames if args.frames is not None else "0:2"
+    n_frames = _frames_needed(text)
+    case = load_case(args.case)
+    source = CaseFrames(case, n_frames, max_memory=memory_limit(args))
+    frames = series_frames(source.frames, text, "argument --frames")
+    rig = source.used_rig if args.rig is None else load_rig_option(args.rig)
+    rc = case.reconstruction
+    base = PreprocessConfig(offset=float(case.imaging.background),
+                            threshold=float(case.zero_threshold))
+    method = args.method or rc.method
+    options = {}
+    if method in ("mart", "smart"):
+        options = {"n_sweeps": int(args.sweeps if args.sweeps is not None else rc.n_sweeps),
+                   "relaxation": float(rc.relaxation)}
+    elif args.sweeps is not None:
+        raise UsageError("argument --sweeps: applies only to --method mart or smart")
+    projector = args.projector or "auto"
+    if projector == "full":
+        raise UsageError("argument --projector: full writes no store; use auto, stored or "
+                         "onthefly with a .zarr output")
+    workers = _number("--workers", args.workers, int, 0)
+    if args.scheduler is not None and workers is not None:
+        raise UsageError("argument --workers: not with --scheduler (the cluster has its own)")
+    s = {"out": args.out, "dt": case.flow.dt, "vti": args.vti, "method": method,
+         "options": options, "projector": projector, "footprint": rc.footprint,
+         "workers": workers, "scheduler": args.scheduler, "threads": args.threads,
+         "preprocess": _preprocess(args, base)}
+    g = source.grid
+    box = tuple(float(v) for pair in zip(*g.bounds, strict=True) for v in pair)
+    return _run_into_store(args, s, source, rig, g, frames, box)
+
+
+def _frames_needed(text: str) -> int:
+    """How many frames of a case ``--frames`` asks for (a case has as many as one renders)."""
+    s = text.strip()
+    try:
+        if ":" in s:
+            b = s.partition(":")[2]
+            if not b.strip():
+                raise UsageError(f"argument --frames: a case has no last frame; give A:B, got "
+                                 f"{text!r}")
+            return max(int(b), 1)
+        return max(int(v) for v in s.split(",")) + 1
+    except ValueError:
+        raise UsageError(f"argument --frames: expected A:B, A or A,B,C (frame numbers), got "
+                         f"{text!r}") from None
+
+
+def _run_into_store(args, s: dict, source, rig, grid, frames, box) -> int:
+    """Fit the preprocessing, open (or resume) the store, run the series, report."""
+    from tomorecon.io.volume_store import VolumeStore
+    from tomorecon.pipeline.series import check_scheduler, reconstruct_series
+
+    limit = memory_limit(args)
+    if s["scheduler"] is not None:  # before anything is read or created
+        check_scheduler(s["scheduler"])
     fitted = s["preprocess"].fit(source, frames)
     run = {"source": source.describe(), "rig": {"cameras": [c.to_dict() for c in rig],
                                                 "provenance": dict(rig.provenance)},
@@ -241,7 +320,8 @@ def run_series(args: argparse.Namespace) -> int:
     info = {"store": str(s["out"]), "resumed": resumed, **report.to_dict(),
             "frames": [frames[0], frames[-1], len(frames)], "grid_shape": list(grid.shape),
             "voxel_mm": grid.voxel_size, "origin_mm": grid.origin.tolist(),
-            "preprocess": fitted.provenance(), "method": s["method"], "vti_written": vti_written}
+            "preprocess": fitted.provenance(), "method": s["method"], "vti_written": vti_written,
+            "source": source.describe()}
     if args.json:
         print(dump_json(info))
     else:
@@ -279,7 +359,11 @@ def _print_table(info: dict, report, store, s: dict) -> None:
     corner = ", ".join(f"{v:g}" for v in info["origin_mm"])
     where = (f"cluster at {s['scheduler']}" if s["scheduler"] else
              "this process" if report.workers == 0 else f"{report.workers} local worker(s)")
+    src = info["source"]
+    what = (f"case {src['case']} (synthetic, seed {src['seed']})" if src.get("kind") == "synthetic"
+            else f"{src.get('pattern')} ({src.get('format')}, {src.get('bit_depth')}-bit)")
     rows = [
+        ("images", what),
         ("store", f"{info['store']} ({done} of {len(store.frames)} frames done"
                   + (", resumed" if info["resumed"] else "") + ")"),
         ("frames", f"{report.computed} reconstructed, {report.skipped} already in the store, "

@@ -37,8 +37,14 @@ from tomorecon.core.threads import available_cores, using_threads
 from tomorecon.geometry.volume import VoxelGrid
 from tomorecon.pipeline.frame import reconstruct_images
 
-__all__ = ["SeriesReport", "SeriesTask", "reconstruct_frame_task", "reconstruct_series",
-           "series_frames"]
+__all__ = [
+    "SeriesReport",
+    "SeriesTask",
+    "check_scheduler",
+    "reconstruct_frame_task",
+    "reconstruct_series",
+    "series_frames",
+]
 
 #: Memory a frame's reconstruction takes beyond its reduced system, per voxel of the
 #: grid: the float32 volume the projector returns, its float32 copy for the store and
@@ -268,6 +274,35 @@ def reconstruct_series(source: FrameSource, rig: CameraRig, grid: VoxelGrid, sto
     return report
 
 
+#: How long to wait for a named scheduler to answer.
+SCHEDULER_TIMEOUT = "20s"
+
+
+def _connect(scheduler: str):
+    from dask.distributed import Client
+
+    try:
+        return Client(scheduler, timeout=SCHEDULER_TIMEOUT)
+    except OSError as exc:
+        raise TomoreconError(f"--scheduler: cannot reach a Dask scheduler at {scheduler!r} "
+                             f"({exc})") from None
+
+
+def check_scheduler(scheduler: str) -> int:
+    """Connect to a scheduler and return its worker count, or raise naming ``--scheduler``.
+
+    Called before a run creates anything, so a wrong address costs nothing.
+    """
+    client = _connect(scheduler)
+    try:
+        n = len(client.scheduler_info().get("workers", {}))
+    finally:
+        client.close()
+    if n == 0:
+        raise TomoreconError(f"--scheduler: the cluster at {scheduler!r} has no workers")
+    return n
+
+
 def _run_on_dask(tasks: list[SeriesTask], store: FrameStore, report: SeriesReport, bar,
                  scheduler: str | None, workers: int) -> None:
     from dask.distributed import Client, LocalCluster, as_completed
@@ -282,11 +317,7 @@ def _run_on_dask(tasks: list[SeriesTask], store: FrameStore, report: SeriesRepor
                                    memory_limit=0)
             client = Client(cluster)
         else:
-            try:
-                client = Client(scheduler, timeout="20s")
-            except OSError as exc:
-                raise TomoreconError(f"--scheduler: cannot reach a Dask scheduler at "
-                                     f"{scheduler!r} ({exc})") from None
+            client = _connect(scheduler)
             report.workers = len(client.scheduler_info().get("workers", {}))
         try:
             futures = client.map(reconstruct_frame_task, tasks, pure=False, retries=1)

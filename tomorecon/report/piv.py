@@ -8,6 +8,9 @@ Layout of ``OUT/``::
                      replaced
     field.vtp        the vectors for ParaView (point data 'velocity', '|velocity|' and
                      'true_velocity', mm/s)
+    field.vti        the same on its structured grid, with 'vorticity' (1/s), 'Q' (1/s^2),
+                     'divergence', 'speed', 'peak_ratio', 'replaced': ParaView's filters
+                     (gradient, contour) work on it
     field.png        arrow glyphs coloured by speed (PyVista, off-screen)
     report.md, report.json   RMS and bias errors against the true flow, Q, ghosts
     sweep.csv, sweep.md, sweep.png   with a seeding sweep
@@ -30,6 +33,29 @@ from tomorecon.io.writers import save_npz
 from tomorecon.pipeline.piv_case import piv_failures
 
 
+def _write_field_vti(result, path: Path) -> None:
+    """The field on its window-centre grid (vtkImageData): ParaView's gradient filters work
+    on it, and it carries tomorecon's vorticity and Q-criterion beside the velocity."""
+    from tomorecon.io.vtk import export_field_vtk
+    from tomorecon.piv.derived import derived_fields
+
+    shape = result.field.shape
+    pos = result.positions.reshape(*shape, 3)
+    vel = result.velocity.reshape(*shape, 3)
+    spacing = [float(pos[1, 0, 0, 0] - pos[0, 0, 0, 0]) if shape[0] > 1 else 1.0,
+               float(pos[0, 1, 0, 1] - pos[0, 0, 0, 1]) if shape[1] > 1 else 1.0,
+               float(pos[0, 0, 1, 2] - pos[0, 0, 0, 2]) if shape[2] > 1 else 1.0]
+    d = derived_fields(vel, spacing)
+    export_field_vtk(path, origin_mm=pos[0, 0, 0], spacing_mm=spacing,
+                     point_data={"velocity": vel, "true_velocity":
+                                 result.true_velocity.reshape(*shape, 3),
+                                 "vorticity": d.vorticity, "Q": d.q,
+                                 "divergence": d.divergence,
+                                 "speed": np.linalg.norm(vel, axis=-1),
+                                 "peak_ratio": result.field.peak_ratio,
+                                 "replaced": result.field.replaced.astype(np.uint8)})
+
+
 def write_piv(result, out_dir: str | Path, *, sweep_rows: list[dict] | None = None,
               sweep_title: str = "", overwrite: bool = False) -> dict:
     """Write a PIV result (and a seeding sweep) as one output set.
@@ -50,7 +76,7 @@ def write_piv(result, out_dir: str | Path, *, sweep_rows: list[dict] | None = No
     Returns
     -------
     dict
-        Final paths by key (``npz``, ``csv``, ``vtp``, ``png``, ``json``,
+        Final paths by key (``npz``, ``csv``, ``vtp``, ``vti``, ``png``, ``json``,
         ``report``, with a sweep ``sweep_csv``, ``sweep_md``, ``sweep_png``),
         ``manifest``, and with a sweep ``table`` (its Markdown rows).
 
@@ -103,6 +129,8 @@ def _write_field(result, out: Path) -> dict:
         export_vectors_vtk(result.positions, result.velocity, out / "field.vtp",
                            point_data={"true_velocity": result.true_velocity})
         files["vtp"] = out / "field.vtp"
+        _write_field_vti(result, out / "field.vti")
+        files["vti"] = out / "field.vti"
         render_vectors(result.positions, result.velocity, path=out / "field.png",
                        region=result.experiment.grid,
                        title=f"{result.case.name}: measured velocity")
