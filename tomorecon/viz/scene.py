@@ -657,7 +657,7 @@ def q_isosurface_png(x, y, z, q: np.ndarray, path: str | Path, *, level: float |
         choice that shows the cores without the noise around them.
     velocity : array_like, shape (nx, ny, nz, 3), optional
         Velocity, mm/s: the surface is then coloured by speed ``|u|`` (with a
-        colour bar ``"|u| (mm/s)"``); otherwise it is one colour.
+        colour bar ``"speed (mm/s)"``); otherwise it is one colour.
     window_size : (int, int)
         Image width and height, pixels.
 
@@ -710,22 +710,26 @@ def q_isosurface_png(x, y, z, q: np.ndarray, path: str | Path, *, level: float |
         grid = pv.RectilinearGrid(*coords)  # points in VTK order, x fastest
         grid.point_data["Q"] = qq.ravel(order="F")
         if speed is not None:
-            grid.point_data["|u| (mm/s)"] = speed.ravel(order="F")
+            grid.point_data["speed (mm/s)"] = speed.ravel(order="F")
         surface = grid.contour(isosurfaces=[iso], scalars="Q")
         pl = _new_plotter(pv, size)
         try:
             if surface.n_points == 0:  # pragma: no cover - 0 < level < max Q always cuts
                 raise TomoreconError(f"level {iso:g}: the Q iso-surface is empty")
             if speed is not None:
-                pl.add_mesh(surface, scalars="|u| (mm/s)", cmap="viridis", smooth_shading=True,
-                            scalar_bar_args={"title": "|u| (mm/s)", "color": TEXT_COLOR})
+                # VTK's font draws no "|": the bar says "speed"
+                pl.add_mesh(surface, scalars="speed (mm/s)", cmap="viridis",
+                            smooth_shading=True,
+                            scalar_bar_args={"title": "speed (mm/s)", "color": TEXT_COLOR})
             else:
                 pl.add_mesh(surface, color=Q_SURFACE_COLOR, smooth_shading=True)
             pl.add_mesh(grid.outline(), color=REGION_COLOR, line_width=2)
+            # a thin volume gets two z labels, not five on top of each other
+            depth = float(z[-1] - z[0]) / max(float(x[-1] - x[0]), float(y[-1] - y[0]), 1e-12)
             pl.show_bounds(xtitle="x (mm)", ytitle="y (mm)", ztitle="z (mm)",
-                           color=TEXT_COLOR, font_size=10)
+                           color=TEXT_COLOR, font_size=10, n_zlabels=2 if depth < 0.4 else 5)
             pl.add_axes(color=TEXT_COLOR)
-            _add_title(pl, f"Q = {iso:.3g} 1/s^2")
+            _add_title(pl, f"Q-criterion iso-surface at Q = {iso:.3g} 1/s^2")
             pl.view_isometric()
             return _atomic_screenshot(pl, out)
         finally:
