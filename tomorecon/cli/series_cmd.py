@@ -142,6 +142,12 @@ def _settings(args: argparse.Namespace) -> dict:
         s["options"]["relaxation"] = float(recon["relaxation"])
     if s["options"] and s["method"] not in ("mart", "smart"):
         raise UsageError("argument --sweeps: applies only to --method mart or smart")
+    if s["method"] in ("mart", "smart"):  # the solver's defaults, said in the store's run
+        from tomorecon.solvers.config import ReconstructionConfig
+
+        default = ReconstructionConfig()
+        s["options"].setdefault("n_sweeps", default.n_sweeps)
+        s["options"].setdefault("relaxation", default.relaxation)
     s["projector"] = args.projector or recon.get("projector", "auto")
     if s["projector"] == "full":
         raise UsageError("argument --projector: full is for synthetic cases; recorded frames "

@@ -355,5 +355,9 @@ def _write_frame(folder: Path, names: list[str], images: list, bit_depth: int,
         raise TomoreconError(f"frame {frame}: {len(images)} images for {len(names)} cameras")
     for name, image in zip(names, images, strict=True):
         img = recording_image(image, bit_depth, where=f"camera {name!r}, frame {frame}")
+        # a camera of fewer bits than its container says so, as acquisition software does,
+        # in MaxSampleValue (tag 281): readers then know the 12-bit range of a uint16 file
+        extra = ([(281, "H", 1, 2 ** int(bit_depth) - 1, False)]
+                 if 8 < int(bit_depth) < 16 else [])
         tifffile.imwrite(folder / name / f"B{frame:05d}.tif", img, photometric="minisblack",
-                         metadata=None)
+                         metadata=None, extratags=extra)
