@@ -304,7 +304,9 @@ def _run_into_store(args, s: dict, source, rig, grid, frames, box) -> int:
     limit = memory_limit(args)
     if s["scheduler"] is not None:  # before anything is read or created
         check_scheduler(s["scheduler"])
-    fitted = s["preprocess"].fit(source, frames)
+    # series statistics (the minimum, the camera scales) over the whole recording, not just
+    # the frames of this run: the minimum of a few frames still holds slow particles' light
+    fitted = s["preprocess"].fit(source)
     run = {"source": source.describe(), "rig": {"cameras": [c.to_dict() for c in rig],
                                                 "provenance": dict(rig.provenance)},
            "grid": {"origin_mm": grid.origin.tolist(), "voxel_mm": grid.voxel_size,

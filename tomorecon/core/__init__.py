@@ -19,10 +19,12 @@ from tomorecon.core.memory import (
     parse_memory,
 )
 from tomorecon.core.projector import StoredProjector
-from tomorecon.core.protocols import Projector, ResultStore
+from tomorecon.core.protocols import FrameSource, FrameStore, Projector, ResultStore
 
 __all__ = [
     "CompactRepr",
+    "FrameSource",
+    "FrameStore",
     "Projector",
     "RNGLike",
     "ResultStore",

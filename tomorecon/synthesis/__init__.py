@@ -3,7 +3,8 @@
 Seed particles in a box or region (:func:`seed_particles`), move them along an
 analytic flow with RK4 (:func:`advect`, :func:`make_flow`), and render what a
 camera rig records (:func:`render_images`), and the images of a calibration
-target (:func:`render_target_images`). World units are mm and seconds.
+target (:func:`render_target_images`); a case frame by frame as a frame source
+(:class:`CaseFrames`). World units are mm and seconds.
 """
 
 from tomorecon.synthesis.case import CaseConfig, SyntheticExperiment, run_case
@@ -18,6 +19,7 @@ from tomorecon.synthesis.flows import (
     advect,
     make_flow,
 )
+from tomorecon.synthesis.frames import CaseFrames
 from tomorecon.synthesis.particles import INTENSITY_MODELS, Particles, seed_particles
 from tomorecon.synthesis.render import BIT_DEPTHS, RenderedImage, render_images
 from tomorecon.synthesis.targets import TargetImage, render_target_images
@@ -27,6 +29,7 @@ __all__ = [
     "FLOW_KINDS",
     "INTENSITY_MODELS",
     "CaseConfig",
+    "CaseFrames",
     "Flow",
     "LambOseen",
     "Particles",
