@@ -121,3 +121,22 @@ def test_store_shape_must_match_the_grid(tiny, tmp_path):
     with pytest.raises(TomoreconError, match="store"):
         reconstruct_series(source, source.used_rig, replace(g), store,
                            preprocess=PreprocessConfig().fit(source))
+
+
+def test_workers_beyond_the_memory_limit_are_refused_before_they_start(tiny, tmp_path):
+    from tomorecon.core.errors import TomoreconError
+    from tomorecon.pipeline.series import frame_memory
+
+    source = CaseFrames(tiny, 2)
+    g = source.grid
+    fitted = PreprocessConfig(subtract_minimum="sliding", minimum_window=2).fit(source)
+    plain = frame_memory(g, source)
+    # the sliding window's images and nothing else come on top
+    pixels = sum(h * w for h, w in source.image_shapes)
+    assert frame_memory(g, source, fitted) == plain + 4.0 * pixels * 2
+    store = VolumeStore.create(tmp_path / "s.zarr", frames=(0, 1), shape=g.shape,
+                               origin_mm=g.origin, voxel_mm=g.voxel_size, run={})
+    with pytest.raises(TomoreconError, match="2 worker"):
+        reconstruct_series(source, source.used_rig, g, store, preprocess=fitted, n_workers=2,
+                           max_memory=int(1.5 * frame_memory(g, source, fitted)))
+    assert store.done_frames() == set()

@@ -169,14 +169,21 @@ def _span(frames: Sequence[int]) -> str:
     return f"{frames[0]} to {frames[-1]} ({len(frames)} frames)"
 
 
-def frame_memory(grid: VoxelGrid, source: FrameSource) -> float:
+def frame_memory(grid: VoxelGrid, source: FrameSource, preprocess=None) -> float:
     """A lower bound of the bytes one frame's reconstruction takes in a worker.
 
-    The grid-sized arrays and the images; the reduced system comes on top and is
-    estimated by the worker once it has seen the frame's zero pixels.
+    The grid-sized arrays, the images, and what the preprocessing holds (a
+    series minimum) or reads at once (the frames of a sliding minimum); the
+    reduced system comes on top and is estimated by the worker once it has seen
+    the frame's zero pixels.
     """
     pixels = sum(h * w for h, w in source.image_shapes)
-    return float(_FRAME_BYTES_PER_VOXEL) * grid.n_voxels + 16.0 * pixels
+    held = 16.0 * pixels
+    if preprocess is not None:
+        held += float(preprocess.memory(source.image_shapes))
+        if preprocess.config.subtract_minimum == "sliding":
+            held += 4.0 * pixels * preprocess.config.minimum_window
+    return float(_FRAME_BYTES_PER_VOXEL) * grid.n_voxels + held
 
 
 def reconstruct_series(source: FrameSource, rig: CameraRig, grid: VoxelGrid, store: FrameStore,
@@ -247,7 +254,7 @@ def reconstruct_series(source: FrameSource, rig: CameraRig, grid: VoxelGrid, sto
     workers = min(workers, len(todo))
     if threads is None and local:
         threads = max(1, available_cores() // max(workers, 1))
-    per_frame = frame_memory(grid, source)
+    per_frame = frame_memory(grid, source, preprocess)
     if local:
         check_memory(per_frame * max(workers, 1), f"reconstructing {len(todo)} frame(s) on "
                      f"{max(workers, 1)} worker(s)", max_memory,
