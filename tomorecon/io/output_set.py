@@ -235,6 +235,119 @@ def _recover(target: Path) -> None:
             _unlock(fd)
 
 
+class AtomicFolder:
+    """A hidden folder beside ``target`` to write into, renamed onto it on success.
+
+    The protocol every folder tomorecon writes follows (output sets, Zarr
+    stores): the hidden folder is locked while it is written, the parent's lock
+    is held around the clean-up of killed runs and around the swap, an old
+    target is renamed aside, the new folder renamed into place, and the old one
+    deleted; on any failure the hidden folder (and any parent created for it)
+    is removed and the target is left as it was.
+
+    Parameters
+    ----------
+    target : Path
+        The final folder (resolved).
+    check : callable
+        Called under the parent's lock before the folder is made and again before
+        the swap (the target may have changed meanwhile); raises to refuse.
+    changed : str
+        The message of the error raised when another process put a folder at
+        ``target`` during the swap.
+
+    Use ``with AtomicFolder(...) as folder:`` and write into ``folder``; the swap
+    happens when the block ends without an exception.
+    """
+
+    def __init__(self, target: Path, check, changed: str = "the target changed meanwhile"):
+        self.target = target
+        self.check = check
+        self.changed = changed
+        self.dir: Path | None = None
+        self._fd: int | None = None
+        self._made: list[Path] = []
+
+    def __enter__(self) -> Path:
+        parent = self.target.parent
+        self._made = [p for p in (parent, *parent.parents) if not p.exists()]  # deepest first
+        try:
+            parent.mkdir(parents=True, exist_ok=True)
+            with self._parent_lock():
+                _recover(self.target)
+                # a killed run's folder may have been restored: check again
+                self.check()
+                self.dir = _hidden(self.target, "tmp")
+                self.dir.mkdir()
+                # locked before another run's clean-up can see it
+                self._fd = _lock(self.dir, wait=False)
+        except BaseException:
+            self.discard()
+            raise
+        return self.dir
+
+    def __exit__(self, exc_type, exc, tb) -> bool:
+        try:
+            if exc_type is None:
+                self._commit()
+        except BaseException:
+            self.discard()
+            raise
+        if exc_type is not None:
+            self.discard()
+        return False
+
+    @contextlib.contextmanager
+    def _parent_lock(self):
+        fd = _lock(self.target.parent, wait=True)
+        try:
+            yield
+        finally:
+            _unlock(fd)
+
+    def discard(self) -> None:
+        """Remove the hidden folder and the parents created for it."""
+        _unlock(self._fd)
+        self._fd = None
+        if self.dir is not None:
+            shutil.rmtree(self.dir, ignore_errors=True)
+        for p in self._made:  # parents created for nothing: remove them again
+            try:
+                p.rmdir()
+            except OSError:
+                break
+
+    def _commit(self) -> None:
+        _fsync(self.dir)
+        with self._parent_lock():
+            self.check()  # the target may have changed while the files were written
+            aside = None
+            if os.path.lexists(self.target):
+                aside = _hidden(self.target, "old")
+                os.rename(self.target, aside)
+            try:
+                os.rename(self.dir, self.target)
+            except BaseException as exc:  # an interrupt too: put the old folder back
+                if aside is not None:
+                    os.rename(aside, self.target)
+                if getattr(exc, "errno", None) in (errno.ENOTEMPTY, errno.EEXIST):
+                    raise TomoreconError(self.changed) from None
+                raise
+            _unlock(self._fd)
+            self._fd = None
+            self._made = []
+            if aside is not None:
+                # renamed first, so that a kill half-way through the deletion leaves a
+                # folder the next run deletes, not an "old" folder it would restore
+                doomed = _hidden(self.target, "del")
+                os.rename(aside, doomed)
+                if doomed.is_dir() and not doomed.is_symlink():
+                    shutil.rmtree(doomed, ignore_errors=True)
+                else:
+                    doomed.unlink(missing_ok=True)
+            _fsync(self.target.parent)
+
+
 class OutputSet:
     """Write a folder of outputs completely or not at all (see the module's description).
 
@@ -277,8 +390,7 @@ class OutputSet:
         self.target = check_target(target, kind, overwrite=overwrite, **self._names)
         self.manifest: dict = {}
         self.dir: Path | None = None
-        self._fd: int | None = None
-        self._made: list[Path] = []
+        self._folder: AtomicFolder | None = None
 
     def __repr__(self) -> str:
         return f"OutputSet({str(self.target)!r}, {self.kind!r}, overwrite={self.overwrite})"
@@ -294,54 +406,25 @@ class OutputSet:
         return Path(os.fspath(self._given)).expanduser() / rel
 
     def __enter__(self) -> OutputSet:
-        parent = self.target.parent
-        self._made = [p for p in (parent, *parent.parents) if not p.exists()]  # deepest first
-        try:
-            parent.mkdir(parents=True, exist_ok=True)
-            with self._parent_lock():
-                _recover(self.target)
-                # a killed run's folder may have been restored: check again
-                check_target(self._given, self.kind, overwrite=self.overwrite, **self._names)
-                self.dir = _hidden(self.target, "tmp")
-                self.dir.mkdir()
-                # locked before another run's clean-up can see it
-                self._fd = _lock(self.dir, wait=False)
-        except BaseException:
-            self._discard()
-            raise
+        self._folder = AtomicFolder(
+            self.target,
+            lambda: check_target(self._given, self.kind, overwrite=self.overwrite,
+                                 **self._names),
+            changed=f"{self._names['option']}: {str(self._given)!r} changed while the "
+                    f"outputs were written")
+        self.dir = self._folder.__enter__()
         return self
 
     def __exit__(self, exc_type, exc, tb) -> bool:
-        try:
-            if exc_type is None:
-                self._commit()
-        except BaseException:
-            self._discard()
-            raise
-        if exc_type is not None:
-            self._discard()
-        return False
-
-    @contextlib.contextmanager
-    def _parent_lock(self):
-        fd = _lock(self.target.parent, wait=True)
-        try:
-            yield
-        finally:
-            _unlock(fd)
-
-    def _discard(self) -> None:
-        _unlock(self._fd)
-        self._fd = None
-        if self.dir is not None:
-            shutil.rmtree(self.dir, ignore_errors=True)
-        for p in self._made:  # parents created for nothing: remove them again
+        if exc_type is None:
             try:
-                p.rmdir()
-            except OSError:
-                break
+                self._write_manifest()
+            except BaseException:
+                self._folder.discard()
+                raise
+        return self._folder.__exit__(exc_type, exc, tb)
 
-    def _commit(self) -> None:
+    def _write_manifest(self) -> None:
         from tomorecon import __version__
 
         files = {}
@@ -356,30 +439,3 @@ class OutputSet:
         path = self.dir / MANIFEST
         path.write_text(json.dumps(manifest, indent=2, sort_keys=True) + "\n")
         _hash_and_sync(path)
-        _fsync(self.dir)
-        with self._parent_lock():
-            # the target may have changed while the files were written
-            check_target(self._given, self.kind, overwrite=self.overwrite, **self._names)
-            aside = None
-            if os.path.lexists(self.target):
-                aside = _hidden(self.target, "old")
-                os.rename(self.target, aside)
-            try:
-                os.rename(self.dir, self.target)
-            except BaseException as exc:  # an interrupt too: put the old set back
-                if aside is not None:
-                    os.rename(aside, self.target)
-                if getattr(exc, "errno", None) in (errno.ENOTEMPTY, errno.EEXIST):
-                    raise TomoreconError(f"{self._names['option']}: {str(self._given)!r} "
-                                         f"changed while the outputs were written") from None
-                raise
-            _unlock(self._fd)
-            self._fd = None
-            self._made = []
-            if aside is not None:
-                # renamed first, so that a kill half-way through the deletion leaves a
-                # folder the next run deletes, not an "old set" it would restore
-                doomed = _hidden(self.target, "del")
-                os.rename(aside, doomed)
-                shutil.rmtree(doomed, ignore_errors=True)
-            _fsync(self.target.parent)

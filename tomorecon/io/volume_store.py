@@ -57,7 +57,6 @@ import json
 import math
 import numbers
 import os
-import shutil
 import warnings
 from collections.abc import Mapping, Sequence
 from pathlib import Path
@@ -67,7 +66,7 @@ import numpy as np
 from tomorecon.core.checks import check_float, check_origin
 from tomorecon.core.display import short_value
 from tomorecon.core.errors import TomoreconError
-from tomorecon.io.output_set import _fsync, _hidden, _lock, _recover, _unlock
+from tomorecon.io.output_set import AtomicFolder, _fsync
 from tomorecon.io.writers import atomic_path
 
 __all__ = ["VECTOR_KIND", "VOLUME_KIND", "VolumeStore", "read_vector_store",
@@ -227,93 +226,16 @@ def _sync_tree(folder: Path) -> None:
         _fsync(Path(root))
 
 
-class _Building:
-    """A hidden folder beside ``target`` to build a store in, renamed onto it on success.
+class _Building(AtomicFolder):
+    """:class:`~tomorecon.io.output_set.AtomicFolder` that syncs the whole zarr tree first.
 
-    The same protocol as :class:`~tomorecon.io.output_set.OutputSet` (a lock on the
-    hidden folder while it is written, the parent's lock around clean-up and swap, the
-    old target renamed aside and deleted), without a manifest: a zarr store describes
-    itself, and a volume store grows after it is created.
+    No manifest: a zarr store describes itself, and a volume store grows after
+    it is created.
     """
-
-    def __init__(self, target: Path, check):
-        self.target = target
-        self.check = check  # re-run under the parent's lock: the target may have changed
-        self.dir: Path | None = None
-        self._fd: int | None = None
-        self._made: list[Path] = []
-
-    def __enter__(self) -> Path:
-        parent = self.target.parent
-        self._made = [p for p in (parent, *parent.parents) if not p.exists()]
-        try:
-            parent.mkdir(parents=True, exist_ok=True)
-            fd = _lock(parent, wait=True)
-            try:
-                _recover(self.target)
-                self.check()
-                self.dir = _hidden(self.target, "tmp")
-                self.dir.mkdir()
-                self._fd = _lock(self.dir, wait=False)
-            finally:
-                _unlock(fd)
-        except BaseException:
-            self._discard()
-            raise
-        return self.dir
-
-    def __exit__(self, exc_type, exc, tb) -> bool:
-        if exc_type is not None:
-            self._discard()
-            return False
-        try:
-            self._commit()
-        except BaseException:
-            self._discard()
-            raise
-        return False
-
-    def _discard(self) -> None:
-        _unlock(self._fd)
-        self._fd = None
-        if self.dir is not None:
-            shutil.rmtree(self.dir, ignore_errors=True)
-        for p in self._made:  # parents created for nothing: remove them again
-            try:
-                p.rmdir()
-            except OSError:
-                break
 
     def _commit(self) -> None:
         _sync_tree(self.dir)
-        fd = _lock(self.target.parent, wait=True)
-        try:
-            self.check()
-            aside = None
-            if os.path.lexists(self.target):
-                aside = _hidden(self.target, "old")
-                os.rename(self.target, aside)
-            try:
-                os.rename(self.dir, self.target)
-            except BaseException:
-                if aside is not None:  # put the old target back
-                    os.rename(aside, self.target)
-                raise
-            _unlock(self._fd)
-            self._fd = None
-            self._made = []
-            if aside is not None:
-                # renamed first: a kill during the deletion leaves a folder the next run
-                # deletes, not an "old" target it would restore
-                doomed = _hidden(self.target, "del")
-                os.rename(aside, doomed)
-                if doomed.is_dir() and not doomed.is_symlink():
-                    shutil.rmtree(doomed, ignore_errors=True)
-                else:
-                    doomed.unlink(missing_ok=True)
-            _fsync(self.target.parent)
-        finally:
-            _unlock(fd)
+        super()._commit()
 
 
 def _compressor():
