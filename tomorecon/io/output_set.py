@@ -59,7 +59,7 @@ from pathlib import Path
 
 from tomorecon.core.errors import TomoreconError
 
-__all__ = ["MANIFEST", "OutputSet", "check_target", "read_manifest"]
+__all__ = ["MANIFEST", "AtomicFolder", "OutputSet", "check_target", "read_manifest"]
 
 #: The manifest's name inside every output folder.
 MANIFEST = "manifest.json"
