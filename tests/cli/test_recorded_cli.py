@@ -137,6 +137,12 @@ def test_piv_volumes_writes_vectors_xarray_and_paraview_open(recording, tmp_path
     vol = tmp_path / "vol.zarr"
     assert main(_args(recording, vol, "--workers", "0", "--dt", "1ms", "--sweeps", "50")) == 0
     capsys.readouterr()
+    foreign = tmp_path / "notes"
+    foreign.mkdir()
+    (foreign / "notes.txt").write_text("mine")
+    assert main(["piv", "--volumes", str(vol), "-o", str(foreign)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "-o/--out" in err[0] and (foreign / "notes.txt").read_text() == "mine"
     out = tmp_path / "vectors.zarr"
     rc = main(["piv", "--volumes", str(vol), "--window", "8", "--passes", "2", "-o", str(out),
                "--figures", str(tmp_path / "fig")])

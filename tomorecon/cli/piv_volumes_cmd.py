@@ -48,7 +48,7 @@ def add_volume_arguments(p: argparse.ArgumentParser) -> None:
 
 def run_piv_volumes(args: argparse.Namespace) -> int:
     from tomorecon.io.units import parse_quantity_text
-    from tomorecon.io.volume_store import VolumeStore, write_vector_store
+    from tomorecon.io.volume_store import VolumeStore, check_vector_target, write_vector_store
     from tomorecon.io.vtk import export_field_vtk
     from tomorecon.pipeline.piv_series import parse_pairs, piv_pairs
 
@@ -77,6 +77,7 @@ def run_piv_volumes(args: argparse.Namespace) -> int:
     if not dt > 0:
         raise UsageError(f"argument --dt: must be > 0, got {args.dt}")
     out = Path(args.out)
+    check_vector_target(out, overwrite=args.overwrite, option="argument -o/--out")  # before PIV
     window = args.window or _default_window(store.shape)
     fields = piv_pairs(store, pairs, origin_mm=store.origin_mm, voxel_mm=store.voxel_mm, dt=dt,
                        window=window, overlap=args.overlap, passes=args.passes,

@@ -69,8 +69,14 @@ from tomorecon.core.errors import TomoreconError
 from tomorecon.io.output_set import AtomicFolder, _fsync
 from tomorecon.io.writers import atomic_path
 
-__all__ = ["VECTOR_KIND", "VOLUME_KIND", "VolumeStore", "read_vector_store",
-           "write_vector_store"]
+__all__ = [
+    "VECTOR_KIND",
+    "VOLUME_KIND",
+    "VolumeStore",
+    "check_vector_target",
+    "read_vector_store",
+    "write_vector_store",
+]
 
 #: The ``kind`` of a volume store's ``tomorecon`` group attribute.
 VOLUME_KIND = "volumes"
@@ -174,6 +180,14 @@ def _store_kind(path: Path) -> str | None:
         return None
     info = (meta.get("attributes") or {}).get("tomorecon")
     return info.get("kind") if isinstance(info, dict) else None
+
+
+def check_vector_target(target: str | os.PathLike, *, overwrite: bool = False,
+                        option: str = "-o/--out",
+                        overwrite_option: str = "--overwrite") -> Path:
+    """Refuse, before any work, a ``target`` that :func:`write_vector_store` would refuse."""
+    return _check_target(target, VECTOR_KIND, overwrite=overwrite, replace_same=True,
+                         option=option, overwrite_option=overwrite_option)
 
 
 def _check_target(target: str | os.PathLike, kind: str, *, overwrite: bool, replace_same: bool,
