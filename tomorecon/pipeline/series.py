@@ -319,9 +319,14 @@ def _run_on_dask(tasks: list[SeriesTask], store: FrameStore, report: SeriesRepor
         if scheduler is None:
             # one single-threaded worker process per frame in flight: the compiled
             # kernels take their threads from the task, not from Dask
-            cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                                   dashboard_address=":0", silence_logs=50,
-                                   memory_limit=0)
+            import dask
+
+            # Dask's statistical profiler samples the worker's stack every 10 ms; on
+            # benchmark4 frames it cost 15-25 % of a frame's time (no one reads it here)
+            with dask.config.set({"distributed.worker.profile.enabled": False}):
+                cluster = LocalCluster(n_workers=workers, threads_per_worker=1,
+                                       processes=True, dashboard_address=":0",
+                                       silence_logs=50, memory_limit=0)
             client = Client(cluster)
         else:
             client = _connect(scheduler)
