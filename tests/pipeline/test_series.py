@@ -140,3 +140,18 @@ def test_workers_beyond_the_memory_limit_are_refused_before_they_start(tiny, tmp
         reconstruct_series(source, source.used_rig, g, store, preprocess=fitted, n_workers=2,
                            max_memory=int(1.5 * frame_memory(g, source, fitted)))
     assert store.done_frames() == set()
+
+
+def test_progress_counts_frames_from_those_already_stored(tiny, tmp_path):
+    from tomorecon.core import progress
+
+    path = tmp_path / "p.zarr"
+    _run(tiny, path, 0, frames=(0,))
+    rec = progress.RecordingListener()
+    with progress.listening(rec):
+        _run(tiny, path, 1)  # on Dask: the bar advances as results arrive
+    bar = [(kind, done, total) for kind, name, done, total in rec.events
+           if name == "reconstructing frames"]
+    assert bar[0] == ("start", 1, N_FRAMES)  # the stored frame counts from the start
+    assert bar[-1] == ("finish", N_FRAMES, N_FRAMES)
+    assert [d for kind, d, _ in bar if kind == "update"] == list(range(2, N_FRAMES + 1))
