@@ -22,8 +22,8 @@ from tomorecon.synthesis.frames import CaseFrames
 ROOT = Path(__file__).resolve().parents[2]
 TINY = ROOT / "data_synth" / "tiny.toml"
 N_FRAMES = 4
-#: SMART sweeps that make one tiny frame last about a second (the kill test's clock)
-KILL_SWEEPS = "3000"
+#: SMART sweeps that make one tiny frame last about half a second (the kill test's clock)
+KILL_SWEEPS = "1000"
 
 
 @pytest.fixture(scope="module")
