@@ -50,6 +50,7 @@ def run_piv_volumes(args: argparse.Namespace) -> int:
     from tomorecon.io.units import parse_quantity_text
     from tomorecon.io.volume_store import VolumeStore, check_vector_target, write_vector_store
     from tomorecon.io.vtk import export_field_vtk
+    from tomorecon.pipeline.piv_case import default_window
     from tomorecon.pipeline.piv_series import parse_pairs, piv_pairs
 
     for dest, option in CASE_ONLY:
@@ -78,7 +79,7 @@ def run_piv_volumes(args: argparse.Namespace) -> int:
         raise UsageError(f"argument --dt: must be > 0, got {args.dt}")
     out = Path(args.out)
     check_vector_target(out, overwrite=args.overwrite, option="argument -o/--out")  # before PIV
-    window = args.window or _default_window(store.shape)
+    window = args.window or default_window(store.shape)
     fields = piv_pairs(store, pairs, origin_mm=store.origin_mm, voxel_mm=store.voxel_mm, dt=dt,
                        window=window, overlap=args.overlap, passes=args.passes,
                        threads=args.threads, max_memory=memory_limit(args),
@@ -138,10 +139,6 @@ def run_piv_volumes(args: argparse.Namespace) -> int:
              + (f", {len(figures)} figures in {args.figures}" if figures else ""))]
     print(format_table(rows))
     return 0
-
-
-def _default_window(shape) -> int:
-    return int(min(16, max(4, (min(shape) // 2) * 2)))
 
 
 def _figures(fields, folder: Path) -> list[Path]:

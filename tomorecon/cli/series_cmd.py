@@ -103,13 +103,13 @@ def _settings(args: argparse.Namespace) -> dict:
         except TomoreconError as exc:
             raise UsageError(f"argument --config: {exc}") from None
 
-    def pick(name: str, cli, from_file):
+    def pick(cli, from_file):
         return cli if cli is not None else from_file
 
     s: dict = {}
-    s["rig"] = pick("rig", args.rig, None if file is None else file.rig)
-    s["images"] = pick("images", args.images, None if file is None else file.images)
-    s["frames"] = pick("frames", args.frames, None if file is None else file.frames)
+    s["rig"] = pick(args.rig, None if file is None else file.rig)
+    s["images"] = pick(args.images, None if file is None else file.images)
+    s["frames"] = pick(args.frames, None if file is None else file.frames)
     box = None if file is None else file.box
     if args.volume is not None:
         try:
@@ -123,14 +123,14 @@ def _settings(args: argparse.Namespace) -> dict:
     if voxel is not None and not voxel > 0:
         raise UsageError(f"argument --voxel: must be > 0, got {args.voxel}")
     s["voxel"] = voxel
-    s["out"] = pick("out", args.out, None if file is None else file.out)
+    s["out"] = pick(args.out, None if file is None else file.out)
     dt = None if file is None else file.dt
     if args.dt is not None:
         dt = parse_quantity_text("argument --dt", args.dt, "time")
     if dt is not None and not dt > 0:
         raise UsageError(f"argument --dt: must be > 0, got {args.dt}")
     s["dt"] = dt
-    s["vti"] = pick("vti", args.vti, None if file is None else file.vti)
+    s["vti"] = pick(args.vti, None if file is None else file.vti)
     recon = {} if file is None else dict(file.reconstruction)
     run = {} if file is None else dict(file.run)
     s["method"] = args.method or recon.get("method", "smart")

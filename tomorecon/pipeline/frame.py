@@ -26,7 +26,7 @@ from tomorecon.core.errors import TomoreconError
 from tomorecon.geometry.volume import VoxelGrid
 from tomorecon.projection.active import ActiveSet, find_active_set
 from tomorecon.projection.footprints import ProjectorChoice, reduced_projector
-from tomorecon.solvers import SolveResult, solve
+from tomorecon.solvers import METHODS, SolveResult, solve
 
 __all__ = ["FrameReconstruction", "reconstruct_images"]
 
@@ -35,11 +35,6 @@ __all__ = ["FrameReconstruction", "reconstruct_images"]
 #: temporaries in float64; the forward products, ratios and per-part buffers).
 RED_PER_VOXEL = 48
 RED_PER_RAY = 8 * 12
-
-#: The methods that reconstruct a frame of camera images (LP and l1 need a stored matrix
-#: and a small system; they are for synthetic cases and comparisons).
-FRAME_METHODS = ("smart", "mart", "l1", "lp")
-
 
 @dataclass(frozen=True, eq=False, repr=False)
 class FrameReconstruction(CompactRepr):
@@ -105,6 +100,8 @@ def reconstruct_images(images, rig: CameraRig, grid: VoxelGrid, *, method: str =
     rig : CameraRig
     grid : VoxelGrid
     method : {"smart", "mart", "l1", "lp"}
+        LP and l1 need the reduced system stored and small: for synthetic cases
+        and comparisons rather than lab frames.
     zero_threshold : float
         Pixels at or below it measure zero: their lines of sight are empty
         (Proposition 2.2), which is what makes the system small.
@@ -131,8 +128,8 @@ def reconstruct_images(images, rig: CameraRig, grid: VoxelGrid, *, method: str =
         For a bad method or projector, images that do not fit the rig, a camera
         that sees none of the volume, or an estimate above ``max_memory``.
     """
-    if method not in FRAME_METHODS:
-        raise TomoreconError(f"method must be one of {', '.join(FRAME_METHODS)}, got {method!r}")
+    if method not in METHODS:
+        raise TomoreconError(f"method must be one of {', '.join(METHODS)}, got {method!r}")
     if projector not in ("auto", "stored", "onthefly"):
         raise TomoreconError(f"projector must be one of auto, stored, onthefly, got "
                              f"{projector!r}")
