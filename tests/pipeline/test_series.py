@@ -155,3 +155,31 @@ def test_progress_counts_frames_from_those_already_stored(tiny, tmp_path):
     assert bar[0] == ("start", 1, N_FRAMES)  # the stored frame counts from the start
     assert bar[-1] == ("finish", N_FRAMES, N_FRAMES)
     assert [d for kind, d, _ in bar if kind == "update"] == list(range(2, N_FRAMES + 1))
+
+
+def test_each_local_worker_is_held_to_its_share_of_the_memory(tiny, tmp_path, monkeypatch):
+    """Two local workers hold each frame to half the limit; one process gives it all."""
+    import tomorecon.pipeline.series as series
+
+    seen = []
+    real = series.reconstruct_images
+
+    def spy(*args, **kwargs):
+        seen.append(kwargs["max_memory"])
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(series, "reconstruct_images", spy)
+    source = CaseFrames(tiny, 2)
+    g = source.grid
+    fitted = PreprocessConfig(offset=10.0, threshold=3.0).fit(source)
+    tasks = []
+    monkeypatch.setattr(series, "_run_on_dask",
+                        lambda todo, *a: tasks.extend(todo))  # no cluster: see the tasks
+    store = VolumeStore.create(tmp_path / "s.zarr", frames=(0, 1), shape=g.shape,
+                               origin_mm=g.origin, voxel_mm=g.voxel_size, run={})
+    reconstruct_series(source, source.used_rig, g, store, preprocess=fitted, n_workers=2,
+                       max_memory=8 << 30)
+    assert [t.max_memory for t in tasks] == [4 << 30, 4 << 30]
+    reconstruct_series(source, source.used_rig, g, store, preprocess=fitted, n_workers=0,
+                       max_memory=8 << 30)
+    assert seen == [8 << 30, 8 << 30]  # one frame at a time here: all of it

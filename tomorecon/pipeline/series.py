@@ -224,8 +224,11 @@ def reconstruct_series(source: FrameSource, rig: CameraRig, grid: VoxelGrid, sto
         among the local workers). Results do not depend on it.
     max_memory : int, optional
         Bytes this machine's workers may take together (default its memory):
-        the local workers' share is checked before they start, and each frame's
-        reconstruction estimates its own memory against it.
+        the grid-sized arrays of every local worker are checked before they
+        start, and each frame's reconstruction estimates its own memory against
+        its worker's share (``max_memory / n_workers``), so frames too large to
+        run side by side are refused with their estimate (run them with fewer
+        workers). On a named cluster each frame is held to ``max_memory``.
 
     Returns
     -------
@@ -260,7 +263,15 @@ def reconstruct_series(source: FrameSource, rig: CameraRig, grid: VoxelGrid, sto
                      f"{max(workers, 1)} worker(s)", max_memory,
                      detail=f"{' x '.join(map(str, grid.shape))} voxels per frame; give fewer "
                             f"workers (--workers) or a smaller volume")
-    share = None if max_memory is None or not local else int(max_memory // max(workers, 1))
+    share = max_memory
+    if local and workers > 1:
+        # the local workers share this machine: each frame is held to its worker's part,
+        # so two frames that would not fit together fail with the estimate, not the
+        # machine with an out-of-memory kill
+        from tomorecon.core.memory import available_memory
+
+        total = max_memory if max_memory is not None else available_memory()
+        share = int(total // workers)
     tasks = [SeriesTask(source, preprocess, rig, grid, store, f, method, options, projector,
                         footprint, threads, share) for f in todo]
     bar = progress_task("reconstructing frames", len(frames), "frame")
