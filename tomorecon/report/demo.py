@@ -269,10 +269,12 @@ def make_figures(result, out: Path, say: Callable[[str], None] = print) -> dict:
         figs["scene_particles"] = ("The volume and its particles: true, found by SMART "
                                    "(matched), ghosts (red) and missed (orange)",
                                    figdir / "scene_particles.png")
+        # two views side by side: the whole rig, and a zoom on the volume and its particles
         scene.render_particles(truth, path=figdir / "scene_rig.png", rig=exp.rig,
-                               region=exp.grid.region_mesh(), window_size=(900, 650),
+                               region=exp.grid.region_mesh(), window_size=(1300, 600),
                                title="the rig")
-        figs["scene_rig"] = ("The four cameras' viewing frustums converging on the volume",
+        figs["scene_rig"] = ("The four cameras' viewing frustums converging on the volume "
+                             "(left) and a zoom on the volume with its particles (right)",
                              figdir / "scene_rig.png")
         g = exp.grid
         scene.render_volume(smart.volume, origin=g.origin, voxel_size=g.voxel_size,

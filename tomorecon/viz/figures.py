@@ -202,8 +202,17 @@ def plot_phase(spec, rows, path=None, *, dpi: int = 110):
     return fig
 
 
+#: A method's points are joined by lines only from this many seedings on: a line
+#: through two points suggests a trend nobody measured.
+MIN_POINTS_FOR_LINES = 3
+
+
 def plot_comparison(rows, path=None, *, title: str = "", dpi: int = 110):
-    """Exact-recovery rate, Q and ghost cells against the seeding, one line per method."""
+    """Exact-recovery rate, Q and ghost cells against the seeding, one curve per method.
+
+    A method measured at fewer than :data:`MIN_POINTS_FOR_LINES` seedings is
+    drawn as markers only, without lines between them.
+    """
     from matplotlib.figure import Figure
 
     methods = list(dict.fromkeys(r.method for r in rows))
@@ -212,9 +221,11 @@ def plot_comparison(rows, path=None, *, title: str = "", dpi: int = 110):
     for m in methods:
         rs = [r for r in rows if r.method == m]
         ks = [r.particles for r in rs]
-        axes[0].plot(ks, [r.exact_rate for r in rs], "o-", label=m)
-        axes[1].plot(ks, [r.quality for r in rs], "o-", label=m)
-        axes[2].plot(ks, [r.ghosts for r in rs], "o-", label=m)
+        style = {"marker": "o", "label": m,
+                 "linestyle": "-" if len(set(ks)) >= MIN_POINTS_FOR_LINES else "none"}
+        axes[0].plot(ks, [r.exact_rate for r in rs], **style)
+        axes[1].plot(ks, [r.quality for r in rs], **style)
+        axes[2].plot(ks, [r.ghosts for r in rs], **style)
     for ax, label in zip(axes, ("exact recovery rate", "quality Q", "ghost cells"),
                          strict=True):
         ax.set_xlabel("particles k")
@@ -251,7 +262,9 @@ def plot_reduced_sizes(model, ks, path=None, *, mc=None, title: str = "", dpi: i
 
     ``model`` is an :class:`~tomorecon.theory.ExpectedDims`; ``mc`` an optional
     :class:`~tomorecon.theory.MonteCarloDims` drawn as points with error bars.
-    The ratio panel marks the levels of the critical sparsities.
+    The ratio panel marks the levels of the critical sparsities as dotted
+    lines named in its legend (criteria sharing a level share a line), so that
+    no two labels collide however close the levels are.
     """
     from matplotlib.figure import Figure
 
@@ -268,9 +281,12 @@ def plot_reduced_sizes(model, ks, path=None, *, mc=None, title: str = "", dpi: i
                      label="m_red, Monte Carlo")
         ax1.errorbar(mc.k, mc.n_red_mean, yerr=mc.n_red_sem, fmt="s", ms=3,
                      label="n_red, Monte Carlo")
+    by_level: dict[float, list[str]] = {}
     for name, level in threshold_levels(model.n_cameras).items():
-        ax2.axhline(level, ls=":", lw=0.8, color="0.4")
-        ax2.text(ks[-1], level, " " + THRESHOLD_LABELS[name], va="center", fontsize="x-small")
+        by_level.setdefault(round(float(level), 12), []).append(THRESHOLD_LABELS[name])
+    for i, (level, names) in enumerate(sorted(by_level.items(), reverse=True)):
+        ax2.axhline(level, ls=":", lw=1.2, color=f"C{i + 2}",
+                    label=f"{', '.join(names)} level ({level:.3g})")
     ax2.axhline(model.n_rays / model.n_cells, ls="--", lw=0.8, color="0.6", label="m / n")
     for ax in (ax1, ax2):
         ax.set_xscale("log")

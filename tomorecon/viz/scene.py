@@ -54,6 +54,10 @@ RIG_COLOR = "#7f7f7f"
 REGION_COLOR = "#303030"
 BACKGROUND = "white"
 TEXT_COLOR = "black"
+#: The volume as a filled box in the rig's overview (tab10 purple).
+VOLUME_MARK_COLOR = "#9467bd"
+#: Axis titles of every 3D scene: world units are mm.
+AXIS_TITLES = ("x (mm)", "y (mm)", "z (mm)")
 
 # default iso-levels in isosurface mode: min + fraction (max - min)
 DEFAULT_ISO_FRACTIONS = (0.25, 0.5, 0.75)
@@ -231,12 +235,16 @@ def _frustum_length(camera, scene_center: np.ndarray, frustum_length: float | No
     return depth if depth > 0 else float(np.linalg.norm(scene_center - camera.center)) or 1.0
 
 
-def _add_rig(pv, pl, cams: list, scene_center: np.ndarray, frustum_length: float | None) -> None:
+def _add_rig(pv, pl, cams: list, scene_center: np.ndarray, frustum_length: float | None,
+             *, labels: bool = True, line_width: float = 2.0, opacity: float = 1.0) -> None:
     # apex-to-corner lines, then the closed base
     lines = np.array([2, 0, 1, 2, 0, 2, 2, 0, 3, 2, 0, 4, 5, 1, 2, 3, 4, 1])
     for cam in cams:
         pts = frustum_corners(cam, _frustum_length(cam, scene_center, frustum_length))
-        pl.add_mesh(pv.PolyData(pts, lines=lines), color=RIG_COLOR, line_width=2)
+        pl.add_mesh(pv.PolyData(pts, lines=lines), color=RIG_COLOR, line_width=line_width,
+                    opacity=opacity)
+    if not labels:
+        return
     centers = np.array([cam.center for cam in cams], dtype=np.float64)
     pl.add_point_labels(centers, [str(cam.name) for cam in cams], text_color=TEXT_COLOR,
                         shape=None, font_size=14, point_color=RIG_COLOR, point_size=8,
@@ -250,6 +258,79 @@ def _add_region(pv, pl, region) -> None:
 def _add_title(pl, title: str | None) -> None:
     if title:
         pl.add_text(title, position="upper_edge", font_size=12, color=TEXT_COLOR)
+
+
+def _add_mm_axes(pl, bounds: Sequence[float]) -> None:
+    """Axes along ``bounds`` (xmin, xmax, ymin, ymax, zmin, zmax) with titles in mm."""
+    b = np.asarray(bounds, dtype=np.float64)
+    extent = b[1::2] - b[::2]
+    # a thin volume gets two z labels, not five on top of each other
+    thin = extent[2] < 0.4 * max(float(extent[0]), float(extent[1]), 1e-12)
+    pl.show_bounds(bounds=b.tolist(), xtitle=AXIS_TITLES[0], ytitle=AXIS_TITLES[1],
+                   ztitle=AXIS_TITLES[2], color=TEXT_COLOR, font_size=10,
+                   n_zlabels=2 if thin else 5, fmt="%.3g")
+
+
+def _bounds_of(points: np.ndarray) -> np.ndarray:
+    """``(xmin, xmax, ymin, ymax, zmin, zmax)`` of points, shape (N, 3)."""
+    lo, hi = points.min(axis=0), points.max(axis=0)
+    return np.column_stack([lo, hi]).ravel()
+
+
+def _add_legend(pl, entries: list[dict], viewport_size: tuple[float, float], *,
+                lower: bool = False) -> None:
+    """A legend in the upper (or lower) right corner of the active viewport, sized for its text."""
+    # VTK scales the legend's text to fit the box: give each entry 5 % of the height (at
+    # least 14 px) and room for the longest label (glyphs ~0.6 of their height wide)
+    w_px, h_px = viewport_size
+    entry = max(0.05, 14.0 / h_px)
+    rows = min(0.9, entry * len(entries) + 0.02)
+    chars = max(len(e["label"]) for e in entries) + 3
+    width = min(0.6, chars * 0.6 * entry * h_px / w_px)
+    legend = pl.add_legend(labels=entries, bcolor=BACKGROUND, border=True, loc=None)
+    # placed by hand: PyVista 0.49's loc="upper right" offsets x by the height, not the width
+    legend.SetPosition(1.0 - width - 0.02, 0.02 if lower else 1.0 - rows - 0.02)
+    legend.SetPosition2(width, rows)
+
+
+def _rig_overview(pv, size: tuple[int, int], cams: list, bounds: np.ndarray,
+                  frustum_length: float | None):
+    """A plotter of two views, the rig's overview drawn in the left one; the right one active.
+
+    Seen from the cameras, the volume is a dot at the pyramids' apex: the left
+    view shows the whole rig, with the volume as a filled box and a legend of
+    what can be seen there (cameras, volume); the right view, left active for
+    the caller, is zoomed on ``bounds`` (the volume's), where the cameras
+    appear as the lines of sight around it.
+    """
+    pl = pv.Plotter(off_screen=True, window_size=list(size), shape=(1, 2), border=False)
+    for col in (0, 1):
+        pl.subplot(0, col)
+        pl.set_background(BACKGROUND)
+    pl.subplot(0, 0)
+    center = (bounds[::2] + bounds[1::2]) / 2
+    _add_rig(pv, pl, cams, center, frustum_length)
+    # a box of a few mm seen from metres is below a pixel: mark it at a fixed screen size
+    pl.add_points(center[None, :], color=VOLUME_MARK_COLOR, point_size=14,
+                  render_points_as_spheres=True)
+    centers = np.array([cam.center for cam in cams], dtype=np.float64)
+    _add_mm_axes(pl, _bounds_of(np.vstack([centers, bounds[::2], bounds[1::2]])))
+    pl.add_text("whole rig", position="lower_left", font_size=10, color=TEXT_COLOR)
+    _add_legend(pl, [{"label": "cameras", "color": RIG_COLOR, "face": "line"},
+                     {"label": "volume", "color": VOLUME_MARK_COLOR, "face": "circle"}],
+                (size[0] / 2, size[1]), lower=True)
+    pl.subplot(0, 1)
+    # thin and faint: the lines of sight frame the volume without hiding it
+    _add_rig(pv, pl, cams, center, frustum_length, labels=False, line_width=1.0, opacity=0.6)
+    pl.add_text("zoom on the volume", position="lower_left", font_size=10, color=TEXT_COLOR)
+    return pl
+
+
+def _zoom_on(pl, bounds: np.ndarray) -> None:
+    """Isometric view of the active viewport framing ``bounds``, whatever else it holds."""
+    pl.view_isometric()
+    pl.reset_camera(bounds=bounds.tolist())
+    pl.renderer.camera_set = True  # else the first render resets it to every actor's bounds
 
 
 def _screenshot(pl, path: Path) -> Path:
@@ -377,7 +458,8 @@ def render_volume(volume: np.ndarray, *, origin, voxel_size: float, path: str | 
         alpha = _check_opacity(pv, opacity, mode)
         grid = _image_data(pv, vol, org, vs)
         bar = {"title": "intensity", "color": TEXT_COLOR}
-        pl = _new_plotter(pv, size)
+        bounds = np.column_stack([org, org + np.array(vol.shape) * vs]).ravel()
+        pl = _rig_overview(pv, size, cams, bounds, flen) if cams else _new_plotter(pv, size)
         try:
             if mode == "volume":
                 pl.add_volume(grid, scalars="intensity", cmap=cmap, opacity=alpha, clim=clim,
@@ -396,9 +478,10 @@ def render_volume(volume: np.ndarray, *, origin, voxel_size: float, path: str | 
                     shown_bar = True
             if mesh is not None:
                 _add_region(pv, pl, mesh)
+            _add_mm_axes(pl, bounds)
             if cams:
-                center = org + np.array(vol.shape) * vs / 2
-                _add_rig(pv, pl, cams, center, flen)
+                _zoom_on(pl, bounds)
+                pl.subplot(0, 0)  # the title spans the picture, above the overview
             _add_title(pl, title)
             return _screenshot(pl, out)
         finally:
@@ -453,7 +536,13 @@ def _particle_scene(pv, true_positions, *, detected, ghosts, missed, rig, region
     labels = {"true": "true", "detected": "matched", "ghosts": "ghosts", "missed": "missed"}
     sphere = pv.Sphere(radius=1.0, theta_resolution=16, phi_resolution=12)
     box = pv.Cube(x_length=1.0, y_length=1.0, z_length=1.0)  # quads: wireframe = 12 edges
-    pl = _new_plotter(pv, size)
+    view = _bounds_of(every if mesh is None else np.vstack([every, mesh[0]]))
+    if cams:
+        pl = _rig_overview(pv, size, cams, view, flen)
+        viewport = (size[0] / 2, size[1])
+    else:
+        pl = _new_plotter(pv, size)
+        viewport = size
     entries = []
     for key, P in sets.items():
         if P.shape[0] == 0:
@@ -470,20 +559,18 @@ def _particle_scene(pv, true_positions, *, detected, ghosts, missed, rig, region
     if mesh is not None:
         _add_region(pv, pl, mesh)
         entries.append({"label": "region", "color": REGION_COLOR, "face": "line"})
+    _add_mm_axes(pl, view)
     if cams:
-        _add_rig(pv, pl, cams, (lo + hi) / 2, flen)
+        # the lines of sight pass by the volume: they are seen in this view too
         entries.append({"label": "cameras", "color": RIG_COLOR, "face": "line"})
-    # VTK scales the legend's text to fit the box: give each entry 5 % of the height (at
-    # least 14 px) and room for the longest label (glyphs ~0.6 of their height wide)
-    entry = max(0.05, 14.0 / size[1])
-    rows = min(0.9, entry * len(entries) + 0.02)
-    chars = max(len(e["label"]) for e in entries) + 3
-    width = min(0.6, chars * 0.6 * entry * size[1] / size[0])
-    legend = pl.add_legend(labels=entries, bcolor=BACKGROUND, border=True, loc=None)
-    # placed by hand: PyVista 0.49's loc="upper right" offsets x by the height, not the width
-    legend.SetPosition(1.0 - width - 0.02, 1.0 - rows - 0.02)
-    legend.SetPosition2(width, rows)
-    _add_title(pl, title)
+        _zoom_on(pl, view)
+    _add_legend(pl, entries, viewport)
+    if cams:
+        pl.subplot(0, 0)
+        _add_title(pl, title)  # above the overview, clear of the zoomed view's legend
+        pl.subplot(0, 1)  # the caller's active view: the zoom, with the particles' legend
+    else:
+        _add_title(pl, title)
     return pl
 
 
