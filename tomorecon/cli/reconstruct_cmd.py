@@ -252,8 +252,10 @@ def _run_case(args: argparse.Namespace) -> int:
     if info.get("nnz") is not None:  # the full weight matrix was built
         system += f", {info['nnz']:,} weights (built in {info['weight_seconds']:.2f} s)"
     rows = [
-        ("case", f"{case.name}: {info['particles']} particles, {info['n_cameras']} cameras, "
-                 f"ppp {ppp}"),
+        ("case", f"{case.name}: {info['particles']} particles"
+                 + ("" if case.illumination is None else
+                    f" ({info['particles_lit']} lit by the light sheet)")
+                 + f", {info['n_cameras']} cameras, ppp {ppp}"),
         ("system", system),
         ("reduced system", f"{_count(info['m_red'])} x {_count(info['n_red'])} (zero "
                            f"threshold {info['zero_threshold']:g} counts)"),
@@ -285,12 +287,25 @@ def _run_case(args: argparse.Namespace) -> int:
                       f"{info['particles_found']['match_radius_mm']:.3g} mm)"),
         ("seeding", seeding + (
             f"; rough ghost estimate {info['ghost_estimate_per_particle']:.2g} per particle")),
+        ("depth profile", _depth_text(info["snr"])),
         ("seconds", f"{info['seconds']:.2f} (solve {info['solve_seconds']:.2f})"),
     ]
     if written is not None:
         rows.append(("wrote", f"{args.out}: {', '.join(written)} and {MANIFEST}"))
     print(format_table(rows))
     return 0
+
+
+def _depth_text(snr: dict) -> str:
+    """The slab SNR row: inside over outside mean intensity, and which slab."""
+    where = ("the declared light sheet" if snr["slab"] == "declared"
+             else "the slab detected at the profile's half level")
+    if not snr["n_outside"]:
+        return (f"no SNR: {where}, z {snr['z0_mm']:.3g} to {snr['z1_mm']:.3g} mm, spans every "
+                f"plane (no plane outside it to hold ghosts); mean intensity {snr['inside']:.3g}")
+    return (f"SNR {snr['snr']:.3g} (mean intensity inside z {snr['z0_mm']:.3g} to "
+            f"{snr['z1_mm']:.3g} mm, {where}, over outside: {snr['inside']:.3g} / "
+            f"{snr['outside']:.3g}; no ground truth needed)")
 
 
 def _count(value) -> str:

@@ -57,6 +57,12 @@ A case file (see ``data_synth/*.toml``)::
     principal_point_px = [[0, 0], [0, 0], [0.5, 0], [0, 0]]
     # or instead of the lists: standard deviations of a normal draw per component
     # random = { rotation_deg = 0.01, translation_mm = 0.05, focal_pct = 0.1, seed = 1 }
+
+    # optional: a light sheet thinner than the volume; particles outside it are dark
+    [illumination]
+    profile = "tophat"             # tophat | gaussian
+    thickness = "1 mm"             # top-hat full width, or Gaussian FWHM
+    center_z = "0 mm"              # default: the volume's centre z
 """
 
 from __future__ import annotations
@@ -71,6 +77,7 @@ from tomorecon.synthesis.case import (
     CalibrationErrorConfig,
     CaseConfig,
     FlowConfig,
+    IlluminationConfig,
     ImagingConfig,
     RigConfig,
     SeedingConfig,
@@ -282,6 +289,22 @@ def _reconstruction(sec: _Section) -> ReconstructionConfig:
     return cfg
 
 
+def _illumination(sec: _Section) -> IlluminationConfig:
+    """``[illumination]``: the light sheet's profile, thickness and centre."""
+    profile = sec.get("profile", "tophat")
+    if profile not in IlluminationConfig.PROFILES:
+        raise TomoreconError(f"{sec.key('profile')}: must be tophat or gaussian, got "
+                             f"{profile!r}")
+    thickness = parse_quantity(sec.key("thickness"), sec.get("thickness", required=True),
+                               "length")
+    if not thickness > 0:
+        raise TomoreconError(f"{sec.key('thickness')}: must be positive, got {thickness:g} mm")
+    center = (parse_quantity(sec.key("center_z"), sec.get("center_z"), "length")
+              if sec.has("center_z") else None)
+    sec.done({"center_z"})
+    return IlluminationConfig(profile=profile, thickness=thickness, center_z=center)
+
+
 _CALIBRATION_ERROR_KEYS = {"rotation_deg": 3, "translation_mm": 3, "focal_pct": 1,
                            "principal_point_px": 2}
 
@@ -339,10 +362,13 @@ def parse_case(data: dict, base: str | Path = ".") -> CaseConfig:
                                               ("rig", "volume")), sec_name)
     error_sec = (_Section(top.get("calibration_error"), "calibration_error")
                  if top.has("calibration_error") else None)
-    top.done({"calibration_error"})
+    light_sec = (_Section(top.get("illumination"), "illumination")
+                 if top.has("illumination") else None)
+    top.done({"calibration_error", "illumination"})
     rig = _rig(sections["rig"])
     return CaseConfig(
         name=name, seed=seed, description=str(description),
+        illumination=None if light_sec is None else _illumination(light_sec),
         calibration_error=(None if error_sec is None
                            else _calibration_error(error_sec, rig.camera_count)),
         rig=rig, volume=_volume(sections["volume"], Path(base)),

@@ -27,6 +27,7 @@ from tomorecon.core.display import CompactRepr, short_value
 from tomorecon.core.errors import TomoreconError
 from tomorecon.core.memory import check_memory, format_count
 from tomorecon.core.threads import using_threads
+from tomorecon.metrics.depth import depth_summary
 from tomorecon.metrics.peaks import ParticleMatch, detect_peaks, match_particles
 from tomorecon.metrics.quality import reconstruction_quality
 from tomorecon.pipeline.frame import reconstruct_images
@@ -99,12 +100,25 @@ class CaseReconstruction(CompactRepr):
             items.append(("seeding", short_value(self.seeding.prediction, 40)))
         return [*items, ("seconds", short_value(self.seconds))]
 
+    def depth(self) -> dict:
+        """The depth profile and slab SNR of the reconstruction, JSON-ready.
+
+        See :func:`tomorecon.metrics.depth_summary`.
+        The slab is the case's declared light sheet (``[illumination]``), or
+        the one detected from the profile when the case declares none.
+        """
+        g = self.experiment.grid
+        return depth_summary(self.volume, (g.origin, g.voxel_size),
+                             self.experiment.case.light_sheet)
+
     def to_dict(self) -> dict:
         exp = self.experiment
         mf, nf = self.full_shape
-        return {
+        return {**self.depth(),
             "case": exp.case.name, "method": self.result.method,
-            "particles": int(exp.particles[0].n), "n_cameras": len(exp.rig),
+            "particles": int(exp.particles[0].n),
+            "particles_lit": int(np.count_nonzero(exp.particles[0].intensities > 0)),
+            "n_cameras": len(exp.rig),
             "grid_shape": list(exp.grid.shape), "voxel_size_mm": exp.grid.voxel_size,
             "path": self.path,
             "n_rays": mf, "n_cells": nf,
@@ -252,10 +266,15 @@ def _reconstruct_case(case, method, frame, experiment, thresholds, system, proje
     pos, heights = detect_peaks_in_slabs(vol, origin=g.origin, voxel_size=g.voxel_size,
                                          threshold=peak_threshold * float(vol.max())
                                          if vol.size else 0.0)
-    match = match_particles(pos, exp.particles[frame].positions,
+    # a light sheet leaves the particles outside it dark: only the lit ones are in the
+    # images, to be found (all of them without a sheet)
+    truth = exp.particles[frame]
+    lit = truth.positions if case.illumination is None else \
+        truth.positions[truth.intensities > 0]
+    match = match_particles(pos, lit,
                             match_radius_voxels * g.voxel_size, heights)
     timings["scoring"] = time.perf_counter() - t
-    n_p = exp.particles[frame].n
+    n_p = len(lit)
     estimate = ghost_estimate(float(np.mean(exp.ppp)), case.imaging.diameter_px, len(exp.rig),
                               g.shape[2])
     verdict, note = None, None
@@ -272,7 +291,9 @@ def _reconstruct_case(case, method, frame, experiment, thresholds, system, proje
             from tomorecon.theory.critical import critical_sparsities
 
             t = time.perf_counter()
-            mean_i = float(np.mean(exp.particles[frame].intensities)) or 1.0
+            mean_i = float(np.mean(truth.intensities[truth.intensities > 0]
+                                   if case.illumination is not None
+                                   else truth.intensities)) or 1.0
             k_grid = np.unique(np.round(np.geomspace(max(1, n_p / 16), 16 * n_p,
                                                      12)).astype(int))
             crit = critical_sparsities(full, "mc", n_trials=2, rng=case.seed, tol=zt / mean_i,

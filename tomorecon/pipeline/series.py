@@ -96,6 +96,13 @@ def reconstruct_frame_task(task: SeriesTask) -> dict:
                 volume_max=float(vol.max()) if vol.size else 0.0,
                 volume_mean=float(vol.mean(dtype=np.float64)) if vol.size else 0.0,
                 n_nonzero=int(np.count_nonzero(vol)))
+    # the ghost level without ground truth: the sheet a synthetic case declares, or the
+    # slab detected from the profile (recorded data)
+    from tomorecon.metrics.depth import depth_summary
+
+    case = getattr(task.source, "case", None)
+    info.update(depth_summary(vol, (task.grid.origin, task.grid.voxel_size),
+                              getattr(case, "light_sheet", None)))
     return info
 
 

@@ -124,6 +124,73 @@ class FlowConfig(CompactRepr):
 
 
 @dataclass(frozen=True, repr=False)
+class IlluminationConfig(CompactRepr):
+    """A light sheet: the slab of the volume the laser illuminates.
+
+    Particles are seeded in the whole volume; a particle's image intensity
+    (and its intensity in the true volume) is its seeded intensity times the
+    sheet's profile at its depth ``z``, in every frame (a particle that leaves
+    the sheet goes dark):
+
+    * ``"tophat"``: 1 for ``|z - center_z| <= thickness / 2``, else 0;
+    * ``"gaussian"``: ``exp(-4 ln 2 (z - center_z)^2 / thickness^2)``, so
+      ``thickness`` is the full width at half maximum.
+
+    Parameters
+    ----------
+    profile : {"tophat", "gaussian"}
+    thickness : float
+        Full width (top-hat) or FWHM (Gaussian), mm; > 0.
+    center_z : float, optional
+        The sheet's centre, mm; default the volume's centre z.
+    """
+
+    profile: str
+    thickness: float
+    center_z: float | None = None
+
+    PROFILES: ClassVar[tuple[str, ...]] = ("tophat", "gaussian")
+
+    def __post_init__(self) -> None:
+        if self.profile not in self.PROFILES:
+            raise TomoreconError(f"illumination.profile: must be tophat or gaussian, got "
+                                 f"{self.profile!r}")
+        t = self.thickness
+        if isinstance(t, bool) or not isinstance(t, int | float) or not math.isfinite(t) \
+                or not t > 0:
+            raise TomoreconError(f"illumination.thickness: expected a positive length (mm), "
+                                 f"got {t!r}")
+        object.__setattr__(self, "thickness", float(t))
+        c = self.center_z
+        if c is not None:
+            if isinstance(c, bool) or not isinstance(c, int | float) or not math.isfinite(c):
+                raise TomoreconError(f"illumination.center_z: expected a finite length (mm), "
+                                     f"got {c!r}")
+            object.__setattr__(self, "center_z", float(c))
+
+    def center(self, volume_center_z: float) -> float:
+        """The sheet's centre z, mm: ``center_z``, or the volume's centre when not given."""
+        return float(volume_center_z) if self.center_z is None else self.center_z
+
+    def slab(self, volume_center_z: float) -> tuple[float, float]:
+        """``(z0, z1)``, mm: the top-hat's extent, or the Gaussian's half-maximum width."""
+        c, h = self.center(volume_center_z), self.thickness / 2.0
+        return (c - h, c + h)
+
+    def weights(self, z: np.ndarray, volume_center_z: float) -> np.ndarray:
+        """The profile at depths ``z`` (mm): factors in [0, 1] of the particles' intensities."""
+        d = np.asarray(z, dtype=np.float64) - self.center(volume_center_z)
+        if self.profile == "tophat":
+            return (np.abs(d) <= self.thickness / 2.0).astype(np.float64)
+        return np.exp(-4.0 * math.log(2.0) * d * d / (self.thickness * self.thickness))
+
+    def _repr_items(self) -> list[tuple[str, str]]:
+        return [("profile", short_value(self.profile)),
+                ("thickness", short_value(self.thickness)),
+                ("center_z", short_value(self.center_z))]
+
+
+@dataclass(frozen=True, repr=False)
 class CalibrationErrorConfig(CompactRepr):
     """How the rig used for reconstruction differs from the rig that renders the images.
 
@@ -268,10 +335,38 @@ class CaseConfig(CompactRepr):
     reconstruction: ReconstructionConfig
     description: str = ""
     calibration_error: CalibrationErrorConfig | None = None
+    illumination: IlluminationConfig | None = None
 
     def __post_init__(self) -> None:
         if self.calibration_error is not None:
             self.calibration_error.check_cameras(self.rig.camera_count)
+        if self.illumination is not None and not isinstance(self.illumination,
+                                                            IlluminationConfig):
+            raise TypeError(f"illumination must be an IlluminationConfig, got "
+                            f"{type(self.illumination).__name__}")
+
+    @property
+    def light_sheet(self) -> tuple[float, float] | None:
+        """The declared illuminated slab ``(z0, z1)``, mm, or None without ``illumination``.
+
+        See :meth:`IlluminationConfig.slab` (for a Gaussian sheet, its FWHM).
+        """
+        if self.illumination is None:
+            return None
+        return self.illumination.slab(self.volume.center[2])
+
+    def lit(self, particles):
+        """``particles`` with their intensities scaled by the light sheet at their depth.
+
+        The same object when the case declares no ``illumination`` (bit for
+        bit the images and volumes of a case without a sheet).
+        """
+        if self.illumination is None:
+            return particles
+        from tomorecon.synthesis.particles import Particles
+
+        w = self.illumination.weights(particles.positions[:, 2], self.volume.center[2])
+        return Particles(particles.positions, particles.intensities * w)
 
     @property
     def zero_threshold(self) -> float:
@@ -295,7 +390,10 @@ class CaseConfig(CompactRepr):
                 ("volume", f"{size} mm {vol.region}, voxel {short_value(vol.voxel_size)} mm"),
                 ("seeding", seeding), ("flow", short_value(self.flow.kind, 16)),
                 ("method", short_value(self.reconstruction.method, 16))] + (
-            [] if self.calibration_error is None else [("calibration_error", "yes")])
+            [] if self.calibration_error is None else [("calibration_error", "yes")]) + (
+            [] if self.illumination is None else
+            [("illumination", f"{self.illumination.profile} "
+                              f"{short_value(self.illumination.thickness)} mm")])
 
 
 @dataclass(frozen=True, eq=False, repr=False)
@@ -764,6 +862,7 @@ def run_case(case: CaseConfig, *, max_memory: int | None = None) -> SyntheticExp
     flow = make_flow(case.flow.kind, **case.flow.params)
     p1 = Particles(advect(p0.positions, flow, case.flow.dt, n_steps=case.flow.n_steps),
                    p0.intensities.copy())
+    p0, p1 = case.lit(p0), case.lit(p1)  # the light sheet, at each frame's depths
     im = case.imaging
     kw = {"diameter_px": im.diameter_px, "background": im.background,
           "read_noise": im.read_noise, "shot_noise": im.shot_noise, "gain": im.gain,
@@ -882,6 +981,7 @@ def render_calibration_frames(case: CaseConfig, n_frames: int, *, rng: RNGLike =
                            n_pixels=n_pixels, contains=contains, rng=gen,
                            intensity=sd.intensity, intensity_mean=sd.intensity_mean,
                            intensity_spread=sd.intensity_spread)
+        p = case.lit(p)
         rendered = render_images(rig, p, rng=gen, max_memory=max_memory,
                                  progress_name=f"rendering calibration frame {f}", **kw)
         images.append([r.image for r in rendered])
@@ -894,6 +994,7 @@ __all__ = [
     "CalibrationErrorConfig",
     "CaseConfig",
     "FlowConfig",
+    "IlluminationConfig",
     "ImagingConfig",
     "RigConfig",
     "SeedingConfig",

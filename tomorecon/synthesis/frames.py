@@ -175,10 +175,15 @@ class CaseFrames(CompactRepr):
     # --- ground truth ---
 
     def particles(self, frame: int) -> Particles:
-        """The true particles of one frame: positions (mm) and intensities (counts)."""
+        """The true particles of one frame: positions (mm) and intensities (counts).
+
+        With the case's ``illumination``, the intensities are the seeded ones
+        times the light sheet's profile at the frame's depths, as
+        :func:`~tomorecon.synthesis.case.run_case` scales them.
+        """
         k = self._check_frame(frame)
         positions = self._positions(k)
-        return Particles(positions, self._intensities)
+        return self._case.lit(Particles(positions, self._intensities))
 
     def true_volume(self, frame: int) -> np.ndarray:
         """The true voxel volume of one frame, as :func:`run_case` builds its two.
