@@ -194,6 +194,12 @@ CASES = [
     (["demo", "-o", ""], "--out"),
     (["nonsense"], "invalid choice"),
     ([], "required"),
+    # issue 16 part G: advise --measure
+    (["advise", "cube4", "--d", "10", "--measure", "--trials", "1"], "--trials"),
+    (["advise", "cube4", "--d", "10", "--measure", "--trials", "0"], "--trials"),
+    (["advise", "cube4", "--d", "1", "--measure"], "argument --d"),
+    (["advise", "cube4", "--d", "10", "--measure", "--seed", "-1"], "--seed"),
+    (["advise", "cube4", "--d", "10", "--measure", "--workers", "0"], "--workers"),
 ]
 
 

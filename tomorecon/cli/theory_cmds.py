@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
 
 from tomorecon.cli._common import (
     UsageError,
@@ -22,6 +23,7 @@ from tomorecon.core.memory import MAX_TRIALS, check_count
 from tomorecon.core.progress import task
 from tomorecon.geometry import build_geometry, check_geometry_memory
 from tomorecon.io.writers import atomic_path
+from tomorecon.pipeline.uniqueness_point import DEFAULT_TRIALS, measure_uniqueness_point
 from tomorecon.theory import THRESHOLD_NAMES, CriticalSparsities, critical_sparsities
 from tomorecon.theory.advice import seeding_advice
 from tomorecon.theory.critical import THRESHOLD_LABELS, THRESHOLD_SOURCES
@@ -75,10 +77,18 @@ def add_theory_commands(sub: argparse._SubParsersAction, **common) -> None:
                    help="advice for the perturbed matrix (rests on k_crit)")
     a.add_argument("--method", choices=METHODS, default=None,
                    help="how N_R, N_C are computed (default: closed form where one exists)")
-    a.add_argument("--trials", type=pos_int, default=200, metavar="T",
-                   help="Monte-Carlo trials per particle count (default 200)")
+    a.add_argument("--measure", action="store_true",
+                   help="also measure where half of random seedings are certified unique "
+                        "(bisection on k), for the plain and the perturbed matrix")
+    a.add_argument("--trials", type=pos_int, default=None, metavar="T",
+                   help="Monte-Carlo trials per particle count (default 200); with --measure, "
+                        f"instances per evaluated k (default {DEFAULT_TRIALS}, at least 2)")
     a.add_argument("--seed", type=nonneg_int, default=0, metavar="S",
-                   help="Monte-Carlo seed (default 0)")
+                   help="Monte-Carlo seed; with --measure, the seed of every instance "
+                        "(default 0)")
+    a.add_argument("--workers", type=pos_int, default=None, metavar="N",
+                   help="with --measure, processes that certify instances side by side "
+                        "(default: every core); the answer does not depend on it")
     a.add_argument("--json", action="store_true", help="print one JSON object")
     add_memory_argument(a)
     a.set_defaults(func=run_advise)
@@ -175,8 +185,59 @@ def run_thresholds(args: argparse.Namespace) -> int:
     return 0
 
 
+def _measured_advice(args: argparse.Namespace, d: int) -> int:
+    """``advise --measure``: the guarantee and the measured 50 % point, both matrices."""
+    trials = DEFAULT_TRIALS if args.trials is None else args.trials
+    if trials < 2:
+        raise UsageError("argument --trials: --measure needs at least 2 instances per k")
+    check_count("argument --trials", trials, MAX_TRIALS, "instances per evaluated k")
+    args.trials = 200
+    limit = _check_sizes(args, d)
+    crit = _compute(args, d, limit)
+    out = []
+    for perturbed in (False, True):
+        kind = "perturbed" if perturbed else "plain"
+        point = measure_uniqueness_point(args.name, d, perturbed=perturbed,
+                                         n_cameras=args.cameras, trials=trials,
+                                         seed=args.seed, max_memory=limit,
+                                         n_workers=args.workers or os.cpu_count() or 1,
+                                         progress=f"uniqueness point, {kind} matrix")
+        out.append((seeding_advice(crit, perturbed=perturbed), point))
+    if args.json:
+        print(dump_json({**crit.geometry, "matrices": [
+            {"matrix": "perturbed" if adv.perturbed else "plain", "guarantee": adv.to_dict(),
+             "measured": pt.to_dict()} for adv, pt in out]}))
+        return 0
+    g = crit.geometry
+    rows = []
+    for adv, pt in out:
+        lo, hi = pt.k_interval
+        rows.append([
+            "perturbed" if adv.perturbed else "plain",
+            "no limit" if adv.k is None
+            else f"{math.floor(adv.k)} ({THRESHOLD_LABELS[adv.criterion]})",
+            "—" if pt.k50 is None else f"{pt.k50:.0f}",
+            f"{'—' if lo is None else lo} to {'—' if hi is None else hi}",
+            f"{pt.n_instances} ({len(pt.rows)} k's)", f"{pt.seconds:.0f} s"])
+    header = ["matrix", "guarantee k", "measured 50 % k",
+              f"interval ({pt.confidence:.0%} Wilson)", "instances", "time"]
+    print(f"{g['name']} d={d}: {g['n_cameras']} cameras, {g['n_cells']:,} cells; seed "
+          f"{args.seed}, {trials} instances per k in the bisection")
+    print()
+    print(format_grid(header, rows))
+    print()
+    print("The guarantee is a bound that holds with high probability: seed below it to be "
+          "safe. The measurement is where half of random seedings are certified unique: "
+          "beyond it ghosts are the rule.")
+    return 0
+
+
 def run_advise(args: argparse.Namespace) -> int:
     d = parse_int("--d", args.d)
+    if args.measure:
+        return _measured_advice(args, d)
+    if args.trials is None:
+        args.trials = 200
     advice = seeding_advice(_compute(args, d, _check_sizes(args, d)), perturbed=args.perturbed)
     if args.json:
         print(dump_json(advice.to_dict()))
