@@ -191,3 +191,21 @@ def run_measured(cmd: list[str], *, sample_seconds: float = 0.5, timeout: float 
                 "wall_seconds": wall, "peak_rss_bytes": usage.ru_maxrss * 1024,  # KiB on Linux
                 "user_seconds": usage.ru_utime, "system_seconds": usage.ru_stime,
                 "timed_out": killed.is_set(), "rss_timeline": timeline}
+
+
+#: Decimal gigabyte: the benchmarks' tables state memory in decimal units.
+GB = 1e9
+
+
+def format_bytes(n) -> str:
+    """``1.23 GB`` or ``456 MB`` (decimal units), ``-`` when not measured."""
+    if n is None:
+        return "-"
+    return f"{n / GB:.2f} GB" if n >= GB else f"{n / 1e6:.0f} MB"
+
+
+def format_seconds(t) -> str:
+    """Seconds with two, one or no decimals as they grow, ``-`` when not measured."""
+    if t is None:
+        return "-"
+    return f"{t:.2f} s" if t < 10 else f"{t:.1f} s" if t < 100 else f"{t:.0f} s"

@@ -67,14 +67,15 @@ HERE = Path(__file__).resolve().parent
 ROOT = HERE.parent
 sys.path.insert(0, str(HERE))
 
-from _rss import StepPeaks, rss_bytes, run_measured  # noqa: E402
+from _rss import GB, StepPeaks, rss_bytes, run_measured  # noqa: E402
+from _rss import format_bytes as _b  # noqa: E402
+from _rss import format_seconds as _s  # noqa: E402
 
 B4 = "data_synth/benchmark4.toml"
 LAB = "data_synth/lab1024.toml"
 TINY = "data_synth/tiny.toml"
 MARKER = "BENCH_SCALE_RESULT "
 PARTS = ("compare", "scaling", "lab", "piv-lab")
-GB = 1e9
 
 # targets of the brief
 Q_TOLERANCE = 0.01
@@ -388,18 +389,6 @@ def part_piv(args, work: Path) -> list[dict]:
 
 
 # --------------------------------------------------------------------------- formatting
-
-def _b(n) -> str:
-    if n is None:
-        return "-"
-    return f"{n / GB:.2f} GB" if n >= GB else f"{n / 1e6:.0f} MB"
-
-
-def _s(t) -> str:
-    if t is None:
-        return "-"
-    return f"{t:.2f} s" if t < 10 else f"{t:.1f} s" if t < 100 else f"{t:.0f} s"
-
 
 def _x(r) -> str:
     return "-" if r is None else f"{r:.1f}x"

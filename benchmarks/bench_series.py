@@ -60,6 +60,10 @@ from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
 ROOT = HERE.parent
+sys.path.insert(0, str(HERE))
+
+from _rss import format_bytes as _b  # noqa: E402
+from _rss import format_seconds as _s  # noqa: E402
 
 B4 = ROOT / "data_synth/benchmark4.toml"
 LAB = ROOT / "data_synth/lab1024.toml"
@@ -69,7 +73,6 @@ MARKER = "BENCH_SERIES_RESULT "
 PATTERN = "{camera}/B{frame:05d}.tif"
 LOAD_LIMIT, LOAD_WAIT = 1.5, 120.0
 REPEATS = 3
-GB = 1e9
 
 
 # --------------------------------------------------------------------------- measuring
@@ -446,18 +449,6 @@ def part_io(args, work: Path) -> dict:
 
 
 # --------------------------------------------------------------------------- formatting
-
-def _b(n) -> str:
-    if n is None:
-        return "-"
-    return f"{n / GB:.2f} GB" if n >= GB else f"{n / 1e6:.0f} MB"
-
-
-def _s(t) -> str:
-    if t is None:
-        return "-"
-    return f"{t:.2f} s" if t < 10 else f"{t:.1f} s" if t < 100 else f"{t:.0f} s"
-
 
 def _load(r) -> str:
     wait = f", waited {r['waited_seconds']:.0f} s" if r.get("waited_seconds", 0) >= 1 else ""
