@@ -209,3 +209,25 @@ def format_seconds(t) -> str:
     if t is None:
         return "-"
     return f"{t:.2f} s" if t < 10 else f"{t:.1f} s" if t < 100 else f"{t:.0f} s"
+
+
+def machine_facts(repo) -> dict:
+    """When, where and on what a benchmark ran: date, host, cores, memory, Python, git commit."""
+    import os
+    import platform
+    import subprocess
+    import time
+
+    try:
+        rev = subprocess.run(["git", "-C", str(repo), "rev-parse", "--short", "HEAD"],
+                             capture_output=True, text=True, timeout=10).stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        rev = ""
+    try:
+        with open("/proc/meminfo") as f:
+            mem = int(f.readline().split()[1]) * 1024
+    except OSError:
+        mem = None
+    return {"date": time.strftime("%Y-%m-%d %H:%M"), "host": platform.node(),
+            "cpus": os.cpu_count(), "memory_bytes": mem, "platform": platform.platform(),
+            "python": platform.python_version(), "git": rev}

@@ -55,9 +55,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
 import shutil
-import subprocess
 import sys
 import tempfile
 import time
@@ -67,7 +65,13 @@ HERE = Path(__file__).resolve().parent
 ROOT = HERE.parent
 sys.path.insert(0, str(HERE))
 
-from _rss import GB, StepPeaks, rss_bytes, run_measured  # noqa: E402
+from _rss import (  # noqa: E402
+    GB,
+    StepPeaks,
+    machine_facts,
+    rss_bytes,
+    run_measured,
+)
 from _rss import format_bytes as _b  # noqa: E402
 from _rss import format_seconds as _s  # noqa: E402
 
@@ -693,21 +697,9 @@ def plot(results: dict, path: str) -> None:
 
 
 def meta(args) -> dict:
-    try:
-        rev = subprocess.run(["git", "-C", str(ROOT), "rev-parse", "--short", "HEAD"],
-                             capture_output=True, text=True, timeout=10).stdout.strip()
-    except (OSError, subprocess.SubprocessError):
-        rev = ""
-    try:
-        with open("/proc/meminfo") as f:
-            mem = int(f.readline().split()[1]) * 1024
-    except OSError:
-        mem = None
-    return {"date": time.strftime("%Y-%m-%d %H:%M"), "host": platform.node(),
-            "cpus": os.cpu_count(), "memory_bytes": mem,
+    return {**machine_facts(ROOT),
             "loadavg": " ".join(f"{v:.1f}" for v in os.getloadavg()),
-            "python": platform.python_version(), "git": rev, "threads": args.threads,
-            "quick": args.quick, "argv": sys.argv[1:]}
+            "threads": args.threads, "quick": args.quick, "argv": sys.argv[1:]}
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -48,7 +48,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
 import shutil
 import statistics
 import subprocess
@@ -64,6 +63,7 @@ sys.path.insert(0, str(HERE))
 
 from _rss import format_bytes as _b  # noqa: E402
 from _rss import format_seconds as _s  # noqa: E402
+from _rss import machine_facts  # noqa: E402
 
 B4 = ROOT / "data_synth/benchmark4.toml"
 LAB = ROOT / "data_synth/lab1024.toml"
@@ -592,21 +592,9 @@ def print_tables(results: dict) -> str:
 
 
 def meta(args) -> dict:
-    try:
-        rev = subprocess.run(["git", "-C", str(ROOT), "rev-parse", "--short", "HEAD"],
-                             capture_output=True, text=True, timeout=10).stdout.strip()
-    except (OSError, subprocess.SubprocessError):
-        rev = ""
-    try:
-        with open("/proc/meminfo") as f:
-            mem = int(f.readline().split()[1]) * 1024
-    except OSError:
-        mem = None
-    return {"date": time.strftime("%Y-%m-%d %H:%M"), "host": platform.node(),
-            "cpus": os.cpu_count(), "memory_bytes": mem, "platform": platform.platform(),
+    return {**machine_facts(ROOT),
             "load_start": " ".join(f"{v:.2f}" for v in os.getloadavg()),
-            "python": platform.python_version(), "git": rev, "quick": args.quick,
-            "argv": sys.argv[1:]}
+            "quick": args.quick, "argv": sys.argv[1:]}
 
 
 def write_md(path: Path, results: dict, tables: str) -> None:
