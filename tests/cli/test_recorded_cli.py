@@ -227,9 +227,9 @@ def test_a_cluster_named_by_its_scheduler_gives_the_same_store(recording, tmp_pa
 
 
 def test_an_unreachable_scheduler_is_one_line(recording, tmp_path, capsys, monkeypatch):
-    import tomorecon.pipeline.series as series
+    import tomorecon.pipeline.cluster as cluster
 
-    monkeypatch.setattr(series, "SCHEDULER_TIMEOUT", "1s")
+    monkeypatch.setattr(cluster, "SCHEDULER_TIMEOUT", "1s")
     rc = main(_args(recording, tmp_path / "v.zarr", "--scheduler", "tcp://127.0.0.1:9"))
     err = capsys.readouterr().err.strip().splitlines()
     assert rc == 2 and len(err) == 1 and "--scheduler" in err[0]

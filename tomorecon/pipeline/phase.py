@@ -405,20 +405,13 @@ def run_phase(spec: PhaseSpec, store: ResultStore, *, scheduler: str | None = No
 def _run_on_dask(todo: list[InstanceTask], db: ResultStore, report: SweepReport, sweep,
                  scheduler: str | None, n_workers: int | None, progress) -> None:
     """Compute ``todo`` on Dask into ``db``, counting in ``report`` and ``sweep``."""
-    from dask.distributed import Client, LocalCluster, as_completed
+    import os
+
+    from tomorecon.pipeline.cluster import as_completed, dask_client
 
     skipped, total = report.skipped, report.total
-    cluster = None
-    try:
-        if scheduler is None:
-            import os
-
-            workers = n_workers or os.cpu_count() or 1
-            cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                                   dashboard_address=":0", silence_logs=50)
-            client = Client(cluster)
-        else:
-            client = Client(scheduler)
+    workers = n_workers or os.cpu_count() or 1
+    with dask_client(scheduler, workers) as client:
         try:
             # the largest instances first, so that the tail of the sweep is short
             todo.sort(key=lambda t: (-t.d, -t.rho_index, t.trial))
@@ -440,11 +433,6 @@ def _run_on_dask(todo: list[InstanceTask], db: ResultStore, report: SweepReport,
                     progress(skipped + report.computed, total, left / rate if rate else None)
         except KeyboardInterrupt:
             report.interrupted = True
-        finally:
-            client.close()
-    finally:
-        if cluster is not None:
-            cluster.close()
 
 
 def _describe(task: InstanceTask) -> str:

@@ -35,6 +35,7 @@ from tomorecon.core.progress import task as progress_task
 from tomorecon.core.protocols import FrameSource, FrameStore
 from tomorecon.core.threads import available_cores, using_threads
 from tomorecon.geometry.volume import VoxelGrid
+from tomorecon.pipeline.cluster import as_completed, check_scheduler, dask_client
 from tomorecon.pipeline.frame import reconstruct_images
 
 __all__ = [
@@ -299,55 +300,10 @@ def reconstruct_series(source: FrameSource, rig: CameraRig, grid: VoxelGrid, sto
     return report
 
 
-#: How long to wait for a named scheduler to answer.
-SCHEDULER_TIMEOUT = "20s"
-
-
-def _connect(scheduler: str):
-    from dask.distributed import Client
-
-    try:
-        return Client(scheduler, timeout=SCHEDULER_TIMEOUT)
-    except OSError as exc:
-        raise TomoreconError(f"--scheduler: cannot reach a Dask scheduler at {scheduler!r} "
-                             f"({exc})") from None
-
-
-def check_scheduler(scheduler: str) -> int:
-    """Connect to a scheduler and return its worker count, or raise naming ``--scheduler``.
-
-    Called before a run creates anything, so a wrong address costs nothing.
-    """
-    client = _connect(scheduler)
-    try:
-        n = len(client.scheduler_info().get("workers", {}))
-    finally:
-        client.close()
-    if n == 0:
-        raise TomoreconError(f"--scheduler: the cluster at {scheduler!r} has no workers")
-    return n
-
-
 def _run_on_dask(tasks: list[SeriesTask], store: FrameStore, report: SeriesReport, bar,
                  scheduler: str | None, workers: int) -> None:
-    from dask.distributed import Client, LocalCluster, as_completed
-
-    cluster = None
-    try:
-        if scheduler is None:
-            # one single-threaded worker process per frame in flight: the compiled
-            # kernels take their threads from the task, not from Dask
-            import dask
-
-            # Dask's statistical profiler samples the worker's stack every 10 ms; on
-            # benchmark4 frames it cost 15-25 % of a frame's time (no one reads it here)
-            with dask.config.set({"distributed.worker.profile.enabled": False}):
-                cluster = LocalCluster(n_workers=workers, threads_per_worker=1,
-                                       processes=True, dashboard_address=":0",
-                                       silence_logs=50, memory_limit=0)
-            client = Client(cluster)
-        else:
-            client = _connect(scheduler)
+    with dask_client(scheduler, workers) as client:
+        if scheduler is not None:
             report.workers = len(client.scheduler_info().get("workers", {}))
         try:
             futures = client.map(reconstruct_frame_task, tasks, pure=False, retries=1)
@@ -368,9 +324,4 @@ def _run_on_dask(tasks: list[SeriesTask], store: FrameStore, report: SeriesRepor
                 bar.advance()
         except KeyboardInterrupt:
             report.interrupted = True
-        finally:
-            client.close()
-    finally:
-        if cluster is not None:
-            cluster.close()
 
