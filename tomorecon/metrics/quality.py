@@ -65,8 +65,30 @@ def reconstruction_quality(x_rec: object, x_true: object) -> float:
         # so that the sums of squares neither overflow nor underflow
         a, t = a / ta, t / tt
     a, t = a.ravel(), t.ravel()
-    den = float(np.sqrt(np.dot(a, a) * np.dot(t, t)))
-    return float(np.clip(np.dot(a, t) / den, -1.0, 1.0))
+    # sums in numpy's own pairwise order, not BLAS dot products: those depend on how
+    # many threads OpenBLAS runs (Dask workers run one), and Q must not
+    den = float(np.sqrt(fixed_order_dot(a, a) * fixed_order_dot(t, t)))
+    return float(np.clip(fixed_order_dot(a, t) / den, -1.0, 1.0))
+
+
+#: Elements per chunk of :func:`fixed_order_dot` (its temporaries are a chunk each).
+_DOT_CHUNK = 1 << 22
+
+
+def fixed_order_dot(a: np.ndarray, b: np.ndarray) -> float:
+    """``sum(a * b)`` in float64, summed in an order that no thread count changes.
+
+    ``np.dot`` hands the sum to BLAS, whose result varies in the last bits with
+    its thread count; this sums each chunk with numpy's pairwise sum and the
+    chunks in order, so the same arrays give the same bits in any process.
+    """
+    a, b = np.ravel(a), np.ravel(b)
+    total = 0.0
+    for s in range(0, a.size, _DOT_CHUNK):
+        x = a[s:s + _DOT_CHUNK].astype(np.float64, copy=False)
+        y = b[s:s + _DOT_CHUNK].astype(np.float64, copy=False)
+        total += float(np.sum(x * y))
+    return total
 
 
 @dataclass(frozen=True, repr=False)
