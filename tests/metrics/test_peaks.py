@@ -168,14 +168,33 @@ def test_two_detections_near_one_particle_brighter_wins():
     det = np.array([near, farther])
     # without heights the first in the list chooses first
     m = match_particles(det, truth, radius=1.0)
-    assert (m.n_matched, m.n_ghosts, m.n_missed) == (1, 1, 0)
+    # the other detection lies within the radius of the found particle: a split peak, no ghost
+    assert (m.n_matched, m.n_ghosts, m.n_split, m.n_missed) == (1, 0, 1, 0)
     np.testing.assert_allclose(m.position_errors, [0.2], rtol=0, atol=EXACT_TOL)
-    np.testing.assert_allclose(m.ghost_positions, [farther], rtol=0, atol=0)
+    assert m.ghost_positions.shape == (0, 3)
     # with heights the brighter one wins even though it is farther
     m = match_particles(det, truth, radius=1.0, heights=np.array([1.0, 3.0]))
-    assert (m.n_matched, m.n_ghosts, m.n_missed) == (1, 1, 0)
+    assert (m.n_matched, m.n_ghosts, m.n_split, m.n_missed) == (1, 0, 1, 0)
     np.testing.assert_allclose(m.position_errors, [0.5], rtol=0, atol=EXACT_TOL)
-    np.testing.assert_allclose(m.ghost_positions, [near], rtol=0, atol=0)
+
+
+def test_ghosts_and_split_peaks_against_brute_force():
+    """An unmatched detection is a ghost iff no true particle lies within the radius."""
+    rng = np.random.default_rng(5)
+    for _ in range(30):
+        truth = rng.uniform(0, 10, (rng.integers(0, 25), 3))
+        det = np.vstack([truth[: len(truth) // 2] + rng.normal(0, 0.3, (len(truth) // 2, 3)),
+                         rng.uniform(0, 10, (rng.integers(0, 25), 3))])
+        m = match_particles(det, truth, radius=1.0, heights=rng.uniform(1, 2, len(det)))
+        unmatched = det[~m.detected_matched]
+        if len(truth):
+            dist = np.linalg.norm(unmatched[:, None, :] - truth[None], axis=2).min(axis=1)
+        else:
+            dist = np.full(len(unmatched), np.inf)
+        assert m.n_ghosts == int(np.count_nonzero(dist > 1.0))
+        assert m.n_split == int(np.count_nonzero(dist <= 1.0))
+        assert m.n_matched + m.n_ghosts + m.n_split == m.n_detected == len(det)
+        assert len(m.ghost_positions) == m.n_ghosts
 
 
 def test_a_taken_particle_passes_the_detection_to_the_next_nearest():

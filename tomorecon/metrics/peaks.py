@@ -95,8 +95,8 @@ def detect_peaks(volume: np.ndarray, *, origin, voxel_size: float,
 class ParticleMatch(CompactRepr):
     """Detected peaks matched to true particles within a radius."""
 
-    _repr_fields = ("n_true", "n_detected", "n_matched", "n_ghosts", "n_missed", "rms_error",
-                    "radius")
+    _repr_fields = ("n_true", "n_detected", "n_matched", "n_ghosts", "n_split", "n_missed",
+                    "rms_error", "radius")
 
     n_true: int
     n_detected: int
@@ -108,6 +108,7 @@ class ParticleMatch(CompactRepr):
     radius: float
     true_matched: np.ndarray | None = None  # bool per true particle
     detected_matched: np.ndarray | None = None  # bool per detection
+    n_split: int = 0  # unmatched detections within the radius of a matched particle
 
     @property
     def rms_error(self) -> float:
@@ -119,7 +120,8 @@ class ParticleMatch(CompactRepr):
         """Plain values; the RMS error stays NaN when nothing matched (``--json`` prints null)."""
         return {"n_true": self.n_true, "n_detected": self.n_detected,
                 "n_matched": self.n_matched, "n_ghosts": self.n_ghosts,
-                "n_missed": self.n_missed, "rms_position_error_mm": self.rms_error,
+                "n_split": self.n_split, "n_missed": self.n_missed,
+                "rms_position_error_mm": self.rms_error,
                 "match_radius_mm": self.radius}
 
 
@@ -128,8 +130,10 @@ def match_particles(detected: np.ndarray, truth: np.ndarray, radius: float,
     """Match detected positions to true ones (each at most once) within ``radius``.
 
     Brightest detections choose first; each takes the nearest unmatched true
-    particle within the radius (a KD-tree query). Unmatched detections are
-    ghosts, unmatched true particles are missed.
+    particle within the radius (a KD-tree query). An unmatched detection is a
+    ghost when no true particle lies within the radius, and a split peak (a
+    second maximum of a particle already found, as an elongated reconstructed
+    particle gives) when one does; unmatched true particles are missed.
 
     Parameters
     ----------
@@ -160,10 +164,14 @@ def match_particles(detected: np.ndarray, truth: np.ndarray, radius: float,
     taken = np.zeros(len(tru), bool)
     hit = np.zeros(len(det), bool)
     errors, ghosts = [], []
+    n_split = 0
     if len(tru):
         tree = cKDTree(tru)
         for i in order:
             near = np.asarray(tree.query_ball_point(det[i], radius), dtype=np.intp)
+            if near.size and taken[near].all():
+                n_split += 1  # only found particles nearby: a second peak of one of them
+                continue
             near = near[~taken[near]]
             if near.size:
                 dist = np.linalg.norm(tru[near] - det[i], axis=1)
@@ -176,6 +184,6 @@ def match_particles(detected: np.ndarray, truth: np.ndarray, radius: float,
     else:
         ghosts = list(det)
     n_matched = int(taken.sum())
-    return ParticleMatch(len(tru), len(det), n_matched, len(det) - n_matched,
+    return ParticleMatch(len(tru), len(det), n_matched, len(det) - n_matched - n_split,
                          len(tru) - n_matched, np.asarray(errors),
-                         np.asarray(ghosts).reshape(-1, 3), radius, taken, hit)
+                         np.asarray(ghosts).reshape(-1, 3), radius, taken, hit, n_split)
