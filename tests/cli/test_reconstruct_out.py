@@ -64,7 +64,8 @@ def test_writes_the_volume_the_report_and_the_manifest(tmp_path, capsys, assert_
     code, stdout, err = run(capsys, "reconstruct", "--case", TINY, "-o", str(out))
     assert code == 0, err
     manifest = assert_complete(out, "tomorecon.reconstruct")
-    assert set(manifest["files"]) == {"volume.vti", "volume.npz", "report.json"}
+    assert set(manifest["files"]) == {"volume.vti", "volume.npz", "report.json",
+                                      "depth_profile.png"}
     assert manifest["case"] == "tiny" and manifest["method"] == "smart"
     assert manifest["truth"] is False and manifest["frame"] == 0
     assert "wrote" in stdout and "volume.vti" in stdout
@@ -88,7 +89,7 @@ def test_write_truth_and_the_json_report(written, assert_complete):
     written, stdout = written
     manifest = assert_complete(written, "tomorecon.reconstruct")
     assert set(manifest["files"]) == {"volume.vti", "volume.npz", "truth.vti", "truth.npz",
-                                      "report.json"}
+                                      "report.json", "depth_profile.png"}
     assert manifest["truth"] is True
     report = strict_json((written / "report.json").read_text())
     rec, _ = read_volume_npz(written / "volume.npz")
@@ -113,7 +114,8 @@ def test_refuses_a_non_empty_folder_without_overwrite(tmp_path, capsys, assert_c
     code, _, err = run(capsys, "reconstruct", "--case", TINY, "-o", str(out), "--overwrite")
     assert code == 0, err
     assert set(assert_complete(out, "tomorecon.reconstruct")["files"]) == {
-        "volume.vti", "volume.npz", "report.json"}  # replaced whole: notes.txt is gone
+        "volume.vti", "volume.npz", "report.json",
+        "depth_profile.png"}  # replaced whole: notes.txt is gone
 
 
 def test_an_earlier_output_is_replaced_whole(written, tmp_path, capsys, assert_complete,
@@ -125,7 +127,7 @@ def test_an_earlier_output_is_replaced_whole(written, tmp_path, capsys, assert_c
     code, _, err = run(capsys, "reconstruct", "--case", TINY, "-o", str(out))
     assert code == 0, err
     assert set(assert_complete(out, "tomorecon.reconstruct")["files"]) == {
-        "volume.vti", "volume.npz", "report.json"}  # no stale truth.* left
+        "volume.vti", "volume.npz", "report.json", "depth_profile.png"}  # no stale truth.* left
 
 
 @pytest.mark.parametrize("value", ["0", "-2", "x", "1.5"])

@@ -119,7 +119,8 @@ def test_write_comparison(rows, tmp_path):
     assert MD_HEADER in md
     i = md.index(MD_HEADER)
     assert md[i + 1] == "|---|---|---|---|---|---|---|---|"
-    assert len(md) == i + 2 + len(rows)
+    assert len(md) == i + 2 + len(rows) + 2  # the rows, a blank line, Q's definition
+    assert md[-1].startswith("Q = <E, E*>")
     assert md[i + 2].startswith("| lp | 10 | 2 | 1.00 | 1.0000 | 0.0 | 0.0 |")
     assert files["table"].splitlines()[0] == MD_HEADER
     assert (out / "compare.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

@@ -74,7 +74,7 @@ def test_cli_with_no_particles(argv, capsys):
     # the table: a label, two or more spaces, the value
     lines = dict(re.split(r"\s{2,}", line.strip(), maxsplit=1) for line in out.splitlines())
     assert lines["exact"].startswith("yes")
-    assert lines["quality Q"] == "1.0000"
+    assert lines["quality Q"].startswith("1.0000 (correlation with the true volume")
     if "--method" not in argv:
         assert lines["method"] == "lp (HiGHS ipm)"
         assert lines["unique"].startswith("yes") and "proven empty" in lines["unique"]

@@ -185,8 +185,8 @@ def test_plot_comparison(tmp_path):
     assert isinstance(fig, Figure)
     axes = fig.axes
     assert len(axes) == 3
-    assert [ax.get_ylabel() for ax in axes] == ["exact recovery rate", "quality Q",
-                                                "ghost cells"]
+    assert [ax.get_ylabel() for ax in axes] == [
+        "exact recovery rate", "quality Q (correlation with truth)", "ghost cells"]
     assert all(ax.get_xlabel() == "particles k" for ax in axes)
     for ax, field in zip(axes, ("exact_rate", "quality", "ghosts"), strict=True):
         lines = ax.get_lines()

@@ -93,8 +93,9 @@ def add_phase_commands(sub: argparse._SubParsersAction, **common) -> None:
         help="compare reconstruction methods on identical instances",
         description=(
             "Run every method on the same synthetic lattice instances (one seed per seeding "
-            "and trial) and write a table (Markdown and CSV) of the exact-recovery rate, Q, "
-            "ghost cells, missed particles and time per method and seeding, with a figure."
+            "and trial) and write a table (Markdown and CSV) of the exact-recovery rate, "
+            "quality Q (correlation of the reconstruction with the truth), ghost cells, "
+            "missed particles and time per method and seeding, with a figure."
         ),
     )
     add_geometry_arguments(c, d_help="resolution parameter d")

@@ -27,6 +27,7 @@ from tomorecon.cli._common import (
 )
 from tomorecon.cli.piv_volumes_cmd import VOLUMES_ONLY, add_volume_arguments, run_piv_volumes
 from tomorecon.core.memory import parse_memory
+from tomorecon.theory.evidence import Q_SHORT
 
 
 def add_piv_command(sub: argparse._SubParsersAction, **common) -> None:
@@ -150,8 +151,10 @@ def run_piv_cmd(args: argparse.Namespace) -> int:
     e = info["errors"]
     rows = [
         ("case", f"{case.name}, {info['particles']} particles, method {info['method']}"),
-        ("reconstruction", f"Q {info['quality'][0]:.3f} / {info['quality'][1]:.3f}, "
-                           f"{info['n_ghosts']} ghosts, {info['n_missed']} missed (frame 0)"),
+        ("reconstruction", f"Q {info['quality'][0]:.3f} / {info['quality'][1]:.3f} "
+                           f"({Q_SHORT}), {info['n_ghosts']} ghosts, {info['n_missed']} missed "
+                           f"(frame 0)"),
+        ("verdict", info["verdict"]["summary"]),
         ("vectors", f"{info['n_vectors']} (windows {info['window']}, overlap "
                     f"{info['overlap']:g}, {info['passes']} passes, "
                     f"{info['outliers_replaced']} replaced)"),

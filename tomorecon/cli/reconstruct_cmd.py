@@ -26,6 +26,13 @@ from tomorecon.cli.series_cmd import (
 from tomorecon.geometry import GEOMETRY_NAMES
 from tomorecon.io.output_set import MANIFEST
 from tomorecon.solvers import METHODS
+from tomorecon.theory.evidence import (
+    Q_SHORT,
+    certificate_finding,
+    exact_finding,
+    reconcile,
+    threshold_finding,
+)
 
 #: Options of the recorded form only: their dest and how the user names them.
 _SERIES_ONLY = (("volume", "--volume"), ("voxel", "--voxel"), ("frames", "--frames"),
@@ -62,7 +69,8 @@ def add_reconstruct_command(sub: argparse._SubParsersAction, **common) -> None:
             "render the case's images, build the weights (of the voxels the images leave "
             "possible; see --projector), reconstruct frame 0 and report "
             "Q against the true volume and the run time; with -o OUT also write the volume "
-            "(volume.vti for ParaView, volume.npz), report.json and manifest.json. OUT is "
+            "(volume.vti for ParaView, volume.npz), report.json, depth_profile.png and "
+            "manifest.json. OUT is "
             "written whole or not at all; it may be new, empty or an earlier reconstruct "
             "output, which is replaced whole. Recorded form (--rig RIG.toml --images PATTERN "
             "--volume BOX --voxel SIZE -o OUT.zarr, or --config RUN.toml): preprocess and "
@@ -182,6 +190,12 @@ def run_reconstruct(args: argparse.Namespace) -> int:
     geom = rep.instance.geometry
     info = rep.to_dict()
     info["seed"] = args.seed
+    findings = [exact_finding(info["exact"], info["max_error"])]
+    if rep.verdict is not None:
+        findings.append(certificate_finding(rep.verdict))
+    if rep.seeding is not None:
+        findings.append(threshold_finding(rep.seeding))
+    info["verdict"] = reconcile(findings).to_dict()
     _warn(rep.seeding, certified_unique=rep.verdict is not None and rep.verdict.unique is True)
     if args.json:
         print(dump_json(info))
@@ -206,11 +220,12 @@ def run_reconstruct(args: argparse.Namespace) -> int:
             text = {True: "yes", False: "no", None: "undecided"}[rep.verdict_box.unique]
             rows.append(("unique in [0,1]^n", text))
     rows += [
-        ("quality Q", f"{info['quality']:.4f}"),
+        ("quality Q", f"{info['quality']:.4f} ({Q_SHORT})"),
         ("ghost cells", f"{info['n_ghosts']} (threshold {info['ghost_threshold']:g})"),
         ("missed", str(info["n_missed"])),
         ("residual", f"{info['residual_norm']:.3g}"),
         ("seeding", _verdict_text(rep.seeding)),
+        ("verdict", info["verdict"]["summary"]),
         ("seconds", f"{info['seconds']:.3f} (solve {info['solve_seconds']:.3f})"),
     ]
     print(format_table(rows))
@@ -242,7 +257,9 @@ def _run_case(args: argparse.Namespace) -> int:
         engine["rig"] = load_rig_option(args.rig)
     rec = reconstruct_case(case, args.method, max_memory=limit, **engine, **options)
     info = rec.to_dict()
-    _warn(rec.seeding)
+    m = info["particles_found"]
+    verdict = rec.verdict()
+    _warn(rec.seeding, reconciled=verdict)
     written = None if args.out is None else _write_case(rec, info, args, limit)
     if args.json:
         print(dump_json(info))
@@ -281,12 +298,13 @@ def _run_case(args: argparse.Namespace) -> int:
         seeding = str(info["seeding_note"])
     rows += [
         ("method", f"{info['method']}: {info['status']}, {info['n_iter']} iterations"),
-        ("quality Q", f"{info['quality']:.4f} against the true volume"),
-        ("particles", f"{info['particles_found']['n_matched']} found, {info['n_ghosts']} ghosts, "
-                      f"{info['n_missed']} missed (peaks matched within "
-                      f"{info['particles_found']['match_radius_mm']:.3g} mm)"),
+        ("quality Q", f"{info['quality']:.4f} ({Q_SHORT})"),
+        ("particles", f"{m['n_matched']} found, {m['n_missed']} missed, {m['n_ghosts']} ghosts "
+                      f"(peaks with no particle within {m['match_radius_mm']:.3g} mm), "
+                      f"{m['n_split']} split peaks (second peaks of found particles)"),
         ("seeding", seeding + (
             f"; rough ghost estimate {info['ghost_estimate_per_particle']:.2g} per particle")),
+        ("verdict", verdict.summary),
         ("depth profile", _depth_text(info["snr"])),
         ("seconds", f"{info['seconds']:.2f} (solve {info['solve_seconds']:.2f})"),
     ]
@@ -353,6 +371,11 @@ def _write_case(rec, info: dict, args: argparse.Namespace, limit: int | None) ->
             names += ["truth.vti", "truth.npz"]
         (out.dir / "report.json").write_text(dump_json(info) + "\n")
         names.append("report.json")
+        from tomorecon.viz.figures import plot_depth_profile
+
+        plot_depth_profile(rec.depth(), out.dir / "depth_profile.png",
+                           title=f"{info['case']}: mean intensity across the depth")
+        names.append("depth_profile.png")
         out.manifest.update({
             "case": info["case"], "method": info["method"], "seed": exp.case.seed,
             "frame": 0, "grid_shape": list(grid.shape), "voxel_size_mm": grid.voxel_size,
@@ -371,9 +394,15 @@ def _verdict_text(verdict) -> str:
     return f"{verdict.prediction} ({label} = {limit}, {verdict.method} thresholds)"
 
 
-def _warn(verdict, certified_unique: bool = False) -> None:
-    """A seeding above the relevant threshold: one visible warning line on stderr."""
+def _warn(verdict, certified_unique: bool = False, *, reconciled=None) -> None:
+    """A seeding above the relevant threshold: one visible warning line on stderr.
+
+    With ``reconciled`` (the evidence of a camera case, :func:`reconcile`), a
+    warning the ground truth overrules says so, in the same line.
+    """
     if verdict is not None and verdict.warning:
         note = ("; this instance was nevertheless certified unique (the thresholds hold with "
                 "high probability and are conservative)") if certified_unique else ""
+        if reconciled is not None and not reconciled.agree:
+            note += f"; but {reconciled.summary}"
         print(f"warning: {verdict.warning}{note}", file=sys.stderr)

@@ -29,7 +29,7 @@ from tomorecon.core.memory import check_memory, format_count
 from tomorecon.core.threads import using_threads
 from tomorecon.metrics.depth import depth_summary
 from tomorecon.metrics.peaks import ParticleMatch, detect_peaks, match_particles
-from tomorecon.metrics.quality import reconstruction_quality
+from tomorecon.metrics.quality import fixed_order_dot, reconstruction_quality
 from tomorecon.pipeline.frame import reconstruct_images
 from tomorecon.preprocess.background import preprocess
 from tomorecon.projection.active import ActiveSet
@@ -111,10 +111,27 @@ class CaseReconstruction(CompactRepr):
         return depth_summary(self.volume, (g.origin, g.voxel_size),
                              self.experiment.case.light_sheet)
 
+    def verdict(self):
+        """The ground truth and the Monte-Carlo verdict, reconciled into one voice.
+
+        See :func:`tomorecon.theory.evidence.reconcile`: the ground truth
+        (Q >= 0.75 and at most 0.2 ghosts per particle) is believed over the
+        thresholds when they disagree.
+        """
+        from tomorecon.theory.evidence import ground_truth_finding, reconcile, threshold_finding
+
+        findings = []
+        if self.match is not None:
+            findings.append(ground_truth_finding(self.quality, self.match.n_ghosts,
+                                                 self.match.n_missed, self.match.n_true))
+        if self.seeding is not None:
+            findings.append(threshold_finding(self.seeding))
+        return reconcile(findings)
+
     def to_dict(self) -> dict:
         exp = self.experiment
         mf, nf = self.full_shape
-        return {**self.depth(),
+        return {**self.depth(), "verdict": self.verdict().to_dict(),
             "case": exp.case.name, "method": self.result.method,
             "particles": int(exp.particles[0].n),
             "particles_lit": int(np.count_nonzero(exp.particles[0].intensities > 0)),
@@ -189,8 +206,9 @@ def reconstruct_case(case: CaseConfig, method: str | None = None, *, frame: int 
         images are still the case's, rendered by its true rig
         (:meth:`~tomorecon.synthesis.case.SyntheticExperiment.with_rig`).
 
-    Ghosts: peaks of the reconstruction above ``peak_threshold`` times its
-    maximum are matched to the true particles within ``match_radius_voxels``.
+    Ghosts: peaks of the reconstruction above ``peak_threshold`` times a
+    typical particle's peak (:func:`particle_peaks`) are matched to the true
+    particles within ``match_radius_voxels``.
     With ``thresholds``, Monte-Carlo critical sparsities of the full weight
     matrix (a few trials on a coarse grid of k, zero tolerance scaled to one
     particle) place the seeding, beside the usual rough ghost-count estimate
@@ -263,14 +281,12 @@ def _reconstruct_case(case, method, frame, experiment, thresholds, system, proje
         weight_seconds = ft["weights"]
         t = time.perf_counter() - ft["volume"]
         q = sparse_quality(res.x, active.cols, exp.volumes[frame])
-    pos, heights = detect_peaks_in_slabs(vol, origin=g.origin, voxel_size=g.voxel_size,
-                                         threshold=peak_threshold * float(vol.max())
-                                         if vol.size else 0.0)
     # a light sheet leaves the particles outside it dark: only the lit ones are in the
     # images, to be found (all of them without a sheet)
     truth = exp.particles[frame]
     lit = truth.positions if case.illumination is None else \
         truth.positions[truth.intensities > 0]
+    pos, heights = particle_peaks(vol, g, len(lit), peak_threshold)
     match = match_particles(pos, lit,
                             match_radius_voxels * g.voxel_size, heights)
     timings["scoring"] = time.perf_counter() - t
@@ -306,6 +322,33 @@ def _reconstruct_case(case, method, frame, experiment, thresholds, system, proje
                               timings, note)
 
 
+#: Local maxima below this fraction of the volume's maximum are never particle candidates.
+_PEAK_FLOOR = 0.01
+
+
+def particle_peaks(volume: np.ndarray, grid, n_particles: int, fraction: float
+                   ) -> tuple[np.ndarray, np.ndarray]:
+    """Peaks above ``fraction`` of a typical particle's peak: positions (mm) and heights.
+
+    The typical peak is the median height of the ``n_particles`` brightest
+    local maxima (all of them when there are fewer). A threshold relative to
+    the volume's maximum instead would follow its brightest voxel: at dense
+    seedings two particles overlapping double it, and a varying share of
+    ordinary particles falls below the bar (on benchmark4 at 0.05 ppp the
+    missed fraction then ranged from 0.09 to 0.38 over three seedings of equal
+    Q). Maxima under 1 % of the maximum are never candidates.
+    """
+    top = float(volume.max()) if volume.size else 0.0
+    pos, h = detect_peaks_in_slabs(volume, origin=grid.origin, voxel_size=grid.voxel_size,
+                                   threshold=_PEAK_FLOOR * top)
+    if not h.size:
+        return pos, h
+    n = max(1, min(int(n_particles), h.size))
+    typical = float(np.median(np.partition(h, h.size - n)[h.size - n:]))
+    keep = h > fraction * typical
+    return pos[keep], h[keep]
+
+
 def sparse_quality(x_red: np.ndarray, cols: np.ndarray, truth: np.ndarray) -> float:
     """Quality Q of a reconstruction that is ``x_red`` on the voxels ``cols`` and 0 elsewhere.
 
@@ -316,13 +359,10 @@ def sparse_quality(x_red: np.ndarray, cols: np.ndarray, truth: np.ndarray) -> fl
     t = np.asarray(truth).reshape(-1)
     x = np.asarray(x_red, dtype=np.float64)
     tc = t[cols].astype(np.float64)
-    cross = float(x @ tc)
-    e1 = float(x @ x)
-    e0 = 0.0
-    step = 1 << 24
-    for s in range(0, t.size, step):
-        part = t[s:s + step].astype(np.float64)
-        e0 += float(part @ part)
+    # fixed-order sums, not BLAS: Q must not depend on the thread count of the process
+    cross = fixed_order_dot(x, tc)
+    e1 = fixed_order_dot(x, x)
+    e0 = fixed_order_dot(t, t)
     if e1 == 0.0 and e0 == 0.0:
         return 1.0
     if e1 == 0.0 or e0 == 0.0:

@@ -102,6 +102,7 @@ class PIVCaseResult(CompactRepr):
             "outliers_replaced": int(np.count_nonzero(f.replaced)),
             "errors": self.errors(),
             "seeding": None if r0.seeding is None else r0.seeding.to_dict(),
+            "verdict": r0.verdict().to_dict(),
             "piv_seconds": self.piv_seconds, "seconds": self.seconds,
         }
 
@@ -124,7 +125,8 @@ def run_piv_case(case: CaseConfig, method: str | None = None, *, window: int | N
                  experiment: SyntheticExperiment | None = None,
                  progress=None, max_memory: int | None = None,
                  memory_budget: int | None = None, projector: str = "auto",
-                 threads: int | None = None, rig: CameraRig | None = None) -> PIVCaseResult:
+                 threads: int | None = None, rig: CameraRig | None = None,
+                 thresholds: bool = True) -> PIVCaseResult:
     """Reconstruct both frames of a case, correlate them, and score the field.
 
     ``max_memory`` (bytes; default the machine's memory) bounds every stage,
@@ -132,7 +134,8 @@ def run_piv_case(case: CaseConfig, method: str | None = None, *, window: int | N
     :func:`~tomorecon.piv.piv3d`'s 1 GiB) bounds the PIV's batched work.
     ``projector`` and ``threads`` are :func:`reconstruct_case`'s; the thread
     count holds for the correlation too. ``rig`` reconstructs both frames with
-    that rig instead of the case's (see :func:`reconstruct_case`).
+    that rig instead of the case's (see :func:`reconstruct_case`). ``thresholds``
+    False skips the seeding verdict of frame 0 (its Monte-Carlo thresholds).
     """
     from tomorecon.core.threads import using_threads
 
@@ -142,11 +145,11 @@ def run_piv_case(case: CaseConfig, method: str | None = None, *, window: int | N
         experiment = experiment.with_rig(rig)
     with using_threads(threads):
         return _run_piv_case(case, method, window, overlap, passes, experiment, progress,
-                             max_memory, memory_budget, projector)
+                             max_memory, memory_budget, projector, thresholds)
 
 
 def _run_piv_case(case, method, window, overlap, passes, experiment, progress, max_memory,
-                  memory_budget, projector) -> PIVCaseResult:
+                  memory_budget, projector, thresholds=True) -> PIVCaseResult:
     from tomorecon.core import progress as tasks
     from tomorecon.piv import piv3d
 
@@ -156,7 +159,8 @@ def _run_piv_case(case, method, window, overlap, passes, experiment, progress, m
     say("reconstructing frame 0")
     with tasks.task("reconstructing frame 0/2"):
         rec0: CaseReconstruction = reconstruct_case(case, method, experiment=exp, frame=0,
-                                                    max_memory=max_memory, projector=projector)
+                                                    max_memory=max_memory, projector=projector,
+                                                    thresholds=thresholds)
     say("reconstructing frame 1")
     with tasks.task("reconstructing frame 1/2"):  # its own active set: the images differ
         rec1 = reconstruct_case(case, method, experiment=exp, frame=1, system=rec0.system,
@@ -194,7 +198,8 @@ def seeding_sweep(case: CaseConfig, ppps, method: str | None = None, **kw) -> li
         d = res.to_dict()
         s = d["seeding"] or {}
         rows.append({"ppp": float(ppp), "ok": d["ok"], "failures": d["failures"],
-                     "particles": d["particles"],
+                     "particles": d["particles"], "n_ghosts": d["n_ghosts"],
+                     "n_missed": d["n_missed"], "verdict": d["verdict"]["summary"],
                      "quality": d["quality"][0], "ghost_fraction": d["ghost_fraction"],
                      "rms_voxels": d["errors"]["rms_voxels"],
                      "relative_rms": d["errors"]["relative_rms"],

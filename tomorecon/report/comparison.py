@@ -8,6 +8,7 @@ from pathlib import Path
 
 from tomorecon.io.output_set import OutputSet
 from tomorecon.pipeline.compare import COLUMNS, ComparisonRow
+from tomorecon.theory.evidence import Q_DEFINITION
 
 
 def write_comparison(rows: Sequence[ComparisonRow], out_dir: str | Path, title: str, *,
@@ -41,6 +42,7 @@ def _write_files(rows: Sequence[ComparisonRow], out: Path, title: str) -> dict:
           "|---|---|---|---|---|---|---|---|"]
     md += [f"| {r.method} | {r.particles} | {r.trials} | {r.exact_rate:.2f} | {r.quality:.4f} | "
            f"{r.ghosts:.1f} | {r.missed:.1f} | {r.seconds:.4f} |" for r in rows]
+    md += ["", f"{Q_DEFINITION}. Evidence: ground truth (each instance against its particles)."]
     (out / "compare.md").write_text("\n".join(md) + "\n")
     from tomorecon.viz.figures import plot_comparison
 

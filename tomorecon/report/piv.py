@@ -31,6 +31,7 @@ from tomorecon.core.errors import TomoreconError
 from tomorecon.io.output_set import OutputSet
 from tomorecon.io.writers import save_npz
 from tomorecon.pipeline.piv_case import piv_failures
+from tomorecon.theory.evidence import Q_DEFINITION
 
 
 def _write_field_vti(result, path: Path) -> None:
@@ -146,6 +147,8 @@ def _write_field(result, out: Path) -> dict:
         f"{info['particles']} particles (ppp {np.mean(info['ppp']):.4f}); reconstruction Q "
         f"{info['quality'][0]:.3f} and {info['quality'][1]:.3f}; {info['n_ghosts']} ghosts and "
         f"{info['n_missed']} missed particles in frame 0.", "",
+        f"{Q_DEFINITION}.", "",
+        f"Verdict: {info['verdict']['summary']}.", "",
         f"{info['n_vectors']} vectors from windows of {info['window']} voxels, overlap "
         f"{info['overlap']:g}, {info['passes']} passes; {info['outliers_replaced']} outliers "
         f"replaced.", "",
@@ -158,7 +161,9 @@ def _write_field(result, out: Path) -> dict:
         "",
     ]
     if info["seeding"] and info["seeding"]["warning"]:
-        md += [f"> warning: {info['seeding']['warning']}", ""]
+        agree = info["verdict"]["agree"]
+        md += [f"> warning (Monte Carlo): {info['seeding']['warning']}"
+               + ("" if agree else "; the ground truth overrules it (see the verdict)"), ""]
     if "png" in files:
         md += ["![measured velocity](field.png)", ""]
     (out / "report.md").write_text("\n".join(md))
@@ -172,10 +177,11 @@ def _write_sweep(rows: list[dict], out: Path, title: str) -> dict:
     lines = [",".join(keys)] + [",".join(str(r[k]) for k in keys) for r in rows]
     (out / "sweep.csv").write_text("\n".join(lines) + "\n")
     md = [f"# {title}", "", "| ppp | particles | Q | ghost fraction | RMS error (voxels) | "
-          "seeding verdict |", "|---|---|---|---|---|---|"]
+          "Monte-Carlo verdict | verdict (one voice) |", "|---|---|---|---|---|---|---|"]
     md += [f"| {r['ppp']:.3f} | {r['particles']} | {r['quality']:.3f} | "
-           f"{r['ghost_fraction']:.3f} | {r['rms_voxels']:.3f} | {r['prediction']} |"
-           for r in rows]
+           f"{r['ghost_fraction']:.3f} | {r['rms_voxels']:.3f} | {r['prediction']} | "
+           f"{r.get('verdict', '')} |" for r in rows]
+    md += ["", f"{Q_DEFINITION}. The ghost fraction is of the detected peaks."]
     (out / "sweep.md").write_text("\n".join(md) + "\n")
     from tomorecon.viz.figures import plot_seeding_sweep
 

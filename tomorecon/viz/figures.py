@@ -226,8 +226,8 @@ def plot_comparison(rows, path=None, *, title: str = "", dpi: int = 110):
         axes[0].plot(ks, [r.exact_rate for r in rs], **style)
         axes[1].plot(ks, [r.quality for r in rs], **style)
         axes[2].plot(ks, [r.ghosts for r in rs], **style)
-    for ax, label in zip(axes, ("exact recovery rate", "quality Q", "ghost cells"),
-                         strict=True):
+    labels = ("exact recovery rate", "quality Q (correlation with truth)", "ghost cells")
+    for ax, label in zip(axes, labels, strict=True):
         ax.set_xlabel("particles k")
         ax.set_ylabel(label)
         ax.grid(True, alpha=0.3)
@@ -314,7 +314,7 @@ def plot_seeding_sweep(rows, path=None, *, title: str = "", dpi: int = 110):
     a2.set_ylabel("ghost fraction of detected peaks")
     a3.plot(ppp, [r["quality"] for r in rows], "o-", color="C2")
     a3.axhline(0.75, ls=":", color="0.5")
-    a3.set_ylabel("reconstruction quality Q")
+    a3.set_ylabel("quality Q (correlation with truth)")
     for ax in (a1, a2, a3):
         ax.set_xlabel("seeding (particles per pixel)")
         ax.grid(True, alpha=0.3)
@@ -327,6 +327,80 @@ def plot_seeding_sweep(rows, path=None, *, title: str = "", dpi: int = 110):
             ax.axvline(safe_ppp, ls="--", color="0.4")
         a1.text(safe_ppp, a1.get_ylim()[1], " k_crit (MC)", va="top", fontsize="x-small")
     fig.suptitle(title)
+    if path is not None:
+        save_figure(fig, path, dpi)
+    return fig
+
+
+def plot_depth_profile(summary: dict, path=None, *, title: str = "", dpi: int = 110):
+    """Mean intensity per z plane of a reconstruction, with the slab and its SNR.
+
+    ``summary`` is :func:`tomorecon.metrics.depth_summary`'s dict. The slab
+    (declared light sheet, or the one detected at the profile's half level) is
+    shaded; the mean inside and outside it, whose ratio is the SNR, are drawn
+    as dashed lines. The check experimentalists make without ground truth:
+    intensity outside the lit slab is ghosts and noise.
+    """
+    from matplotlib.figure import Figure
+
+    z = np.asarray(summary["depth_profile"]["z_mm"], float)
+    p = np.asarray(summary["depth_profile"]["mean"], float)
+    s = summary["snr"]
+    fig = Figure(figsize=(5.4, 3.6), layout="constrained")
+    ax = fig.subplots()
+    ax.plot(z, p, "o-", ms=3, color="C0", label="mean intensity per plane")
+    where = "declared light sheet" if s.get("slab") == "declared" else "detected slab"
+    ax.axvspan(s["z0_mm"], s["z1_mm"], color="C2", alpha=0.15, lw=0, label=where)
+    if s.get("n_outside"):
+        ax.axhline(s["inside"], ls="--", color="C2", lw=1, label=f"inside: {s['inside']:.3g}")
+        ax.axhline(s["outside"], ls="--", color="C3", lw=1,
+                   label=f"outside: {s['outside']:.3g}")
+        snr = s.get("snr")
+        note = (f"SNR = inside / outside = {snr:.3g}" if snr is not None and np.isfinite(snr)
+                else "SNR: no intensity outside the slab")
+    else:
+        note = "the slab spans every plane: no SNR"
+    ax.set_xlabel("depth z (mm)")
+    ax.set_ylabel("mean reconstructed intensity")
+    ax.set_title(title or note, fontsize="medium")
+    if title:
+        ax.text(0.02, 0.97, note, transform=ax.transAxes, va="top", fontsize="small")
+    ax.legend(fontsize="small", loc="lower center", frameon=False)
+    ax.grid(True, alpha=0.3)
+    if path is not None:
+        save_figure(fig, path, dpi)
+    return fig
+
+
+def plot_depth_profiles(summaries: dict, path=None, *, title: str = "", dpi: int = 110):
+    """Several depth profiles on one axis, each normalised to its mean inside the slab.
+
+    ``summaries`` maps a label (``"0.05 ppp"``) to a
+    :func:`tomorecon.metrics.depth_summary` dict. Normalised, the profiles
+    share their level inside the slab, and what lies outside it (ghosts and
+    noise) compares at a glance; each label carries its SNR.
+    """
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(6.0, 3.8), layout="constrained")
+    ax = fig.subplots()
+    slab = None
+    for i, (label, s) in enumerate(summaries.items()):
+        z = np.asarray(s["depth_profile"]["z_mm"], float)
+        p = np.asarray(s["depth_profile"]["mean"], float)
+        sn = s["snr"]
+        inside = sn["inside"] or 1.0
+        snr = sn.get("snr")
+        text = f"{label}: SNR {snr:.3g}" if snr is not None and np.isfinite(snr) else label
+        ax.plot(z, p / inside, "o-", ms=3, color=f"C{i}", label=text)
+        slab = (sn["z0_mm"], sn["z1_mm"])
+    if slab is not None:
+        ax.axvspan(*slab, color="0.5", alpha=0.12, lw=0, label="lit slab")
+    ax.set_xlabel("depth z (mm)")
+    ax.set_ylabel("mean intensity / mean inside the slab")
+    ax.set_title(title, fontsize="medium")
+    ax.legend(fontsize="small", frameon=False)
+    ax.grid(True, alpha=0.3)
     if path is not None:
         save_figure(fig, path, dpi)
     return fig
