@@ -67,8 +67,15 @@ def _writable(path: Path) -> bool:
     return os.access(path, os.W_OK) and bool(path.stat().st_mode & 0o222)
 
 
-class PhaseStore:
-    """The SQLite store of a sweep: a ``meta`` table with the spec, an ``instances`` table.
+class SQLiteRowStore:
+    """A resumable SQLite store of rows: a ``meta`` table with the spec, an ``instances`` table.
+
+    The file checks, the binding to a spec and the write-ahead log are shared;
+    a subclass names its format (``FORMAT``, ``VERSION``), what it holds
+    (``KIND``, ``HOLDS``), its tables and schema, its key columns and how a
+    stored row is checked (:meth:`_row_problem`). :class:`PhaseStore` (the
+    phase sweeps) and :class:`tomorecon.io.ladder_store.LadderStore` (the
+    seeding ladders of ``advise --case``) are the two.
 
     Parameters
     ----------
@@ -92,6 +99,17 @@ class PhaseStore:
         SQLite database but not a phase store. Nothing has been written then.
     """
 
+    FORMAT = FORMAT
+    VERSION = VERSION
+    KIND = "phase store"
+    HOLDS = "phase sweep"
+    TABLES = _TABLES
+    SCHEMA = _SCHEMA
+    COLUMNS = _COLUMNS
+    KEY = ("d", "rho_index", "trial")
+    #: Whether files from before the format marker (``meta`` holding only ``spec``) are taken.
+    LEGACY = True
+
     def __init__(self, path: str | Path, *, read_only: bool = False, label: str = "path"):
         self.path = Path(path)
         self.read_only = bool(read_only)
@@ -110,7 +128,7 @@ class PhaseStore:
             if kind == "empty":
                 if con is not None:
                     con.close()
-                raise self._error("is empty: it holds no phase sweep")
+                raise self._error(f"is empty: it holds no {self.HOLDS}")
             self.con = con
             return
         if con is not None:
@@ -179,7 +197,7 @@ class PhaseStore:
             raise self._error(f"cannot be opened ({exc})") from None
 
     def _foreign(self, detail: str) -> TomoreconError:
-        return self._error(f"is an SQLite database but not a tomorecon phase store ({detail}); "
+        return self._error(f"is an SQLite database but not a tomorecon {self.KIND} ({detail}); "
                            f"it was left unchanged")
 
     def _kind(self, con: sqlite3.Connection) -> str:
@@ -194,23 +212,23 @@ class PhaseStore:
             raise self._error(f"is a damaged SQLite database ({str(check).splitlines()[0]})")
         if not objects:
             return "empty"
-        if sorted(objects) != sorted(("table", t) for t in _TABLES):
+        if sorted(objects) != sorted(("table", t) for t in self.TABLES):
             names = ", ".join(f"{t} {n}" for t, n in sorted(objects))
             raise self._foreign(f"it holds {names}")
-        for table, columns in _TABLES.items():
+        for table, columns in self.TABLES.items():
             found = tuple(r[1] for r in con.execute(f"PRAGMA table_info({table})"))
             if found != columns:
                 raise self._foreign(f"its {table} table has the columns {', '.join(found)}")
         meta = dict(con.execute("SELECT key, value FROM meta").fetchall())
         if "format" not in meta:
-            if set(meta) - {"spec"}:
+            if not self.LEGACY or set(meta) - {"spec"}:
                 raise self._foreign("its meta table has no format marker")
             return "legacy"
-        if meta["format"] != FORMAT:
+        if meta["format"] != self.FORMAT:
             raise self._foreign(f"its meta table names the format {meta['format']!r}")
-        if meta.get("version") != str(VERSION):
-            raise self._error(f"is a phase store of version {meta.get('version')!r}; this "
-                              f"tomorecon reads version {VERSION}")
+        if meta.get("version") != str(self.VERSION):
+            raise self._error(f"is a {self.KIND} of version {meta.get('version')!r}; this "
+                              f"tomorecon reads version {self.VERSION}")
         return "store"
 
     def _check_writable(self) -> None:
@@ -236,10 +254,10 @@ class PhaseStore:
                 if kind == "empty":
                     if con.execute("SELECT count(*) FROM sqlite_master").fetchone()[0]:
                         raise self._error("changed while it was being opened; try again")
-                    for sql in _SCHEMA:
+                    for sql in self.SCHEMA:
                         con.execute(sql)
                 con.executemany("INSERT OR REPLACE INTO meta VALUES (?, ?)",
-                                [("format", FORMAT), ("version", str(VERSION))])
+                                [("format", self.FORMAT), ("version", str(self.VERSION))])
                 con.execute("COMMIT")
         except sqlite3.DatabaseError as exc:
             con.close()
@@ -286,25 +304,31 @@ class PhaseStore:
             raise self._error(f"holds a damaged sweep spec ({short_value(cur[0])})")
         return cur[0]
 
-    def done(self) -> set[tuple[int, int, int]]:
-        """The keys ``(d, rho_index, trial)`` of the rows stored."""
+    def done(self) -> set[tuple]:
+        """The keys (the ``KEY`` columns, ``(d, rho_index, trial)`` for a sweep) stored."""
+        key = ", ".join(self.KEY)
         with self._sql("read") as con:
-            keys = {tuple(r) for r in con.execute("SELECT d, rho_index, trial FROM instances")}
-        bad = [k for k in keys if not all(type(v) is int for v in k)]
+            keys = {tuple(r) for r in con.execute(f"SELECT {key} FROM instances")}
+        bad = [k for k in keys if self._key_problem(k)]
         if bad:
-            raise self._error(f"holds a damaged row {bad[0]}: its key is not three integers")
+            raise self._error(f"holds a damaged row {bad[0]}: {self._key_problem(bad[0])}")
         return keys
+
+    def _key_problem(self, key: tuple) -> str | None:
+        if not all(type(v) is int for v in key):
+            return "its key is not three integers"
+        return None
 
     def add(self, row: dict) -> None:
         """Store one row (committed before returning); a key already stored is kept."""
         self._writing()
-        values = [row[c] for c in _COLUMNS]
+        values = [row[c] for c in self.COLUMNS]
         with self._sql("written") as con:
-            con.execute(f"INSERT OR IGNORE INTO instances VALUES ({','.join('?' * 12)})",
-                        values)
+            con.execute(f"INSERT OR IGNORE INTO instances VALUES "
+                        f"({','.join('?' * len(values))})", values)
 
     def rows(self) -> list[dict]:
-        """Every row, ordered by ``(d, rho_index, trial)``, ``methods`` decoded.
+        """Every row, ordered by its key, checked and decoded (:meth:`_row_problem`).
 
         Raises
         ------
@@ -312,18 +336,22 @@ class PhaseStore:
             If a row does not hold what the format says (a damaged or edited store).
         """
         with self._sql("read") as con:
-            cur = con.execute("SELECT * FROM instances ORDER BY d, rho_index, trial")
+            cur = con.execute(f"SELECT * FROM instances ORDER BY {', '.join(self.KEY)}")
             names = [c[0] for c in cur.description]
             records = cur.fetchall()
         out = []
         for r in records:
             row = dict(zip(names, r, strict=True))
-            problem = _row_problem(row)
+            problem = self._row_problem(row)
             if problem:
-                key = tuple(row[c] for c in ("d", "rho_index", "trial"))
+                key = tuple(row[c] for c in self.KEY)
                 raise self._error(f"holds a damaged row {key}: {problem}")
             out.append(row)
         return out
+
+    def _row_problem(self, row: dict) -> str | None:
+        """What is wrong with a stored row, or None; may decode JSON columns in place."""
+        return _row_problem(row)
 
     def close(self) -> None:
         """Close the store; when it was written, fold the write-ahead log into the file.
@@ -343,14 +371,22 @@ class PhaseStore:
         finally:
             con.close()
 
-    def __enter__(self) -> PhaseStore:
+    def __enter__(self):
         return self
 
     def __exit__(self, *exc) -> None:
         self.close()
 
     def __repr__(self) -> str:
-        return f"PhaseStore({str(self.path)!r})"
+        return f"{type(self).__name__}({str(self.path)!r})"
+
+
+
+class PhaseStore(SQLiteRowStore):
+    """The SQLite store of a phase sweep: a ``meta`` table with the spec, ``instances`` rows.
+
+    See :class:`SQLiteRowStore` for the parameters and the checks.
+    """
 
 
 def _difference(stored: str, given: str) -> str:
