@@ -200,6 +200,24 @@ CASES = [
     (["advise", "cube4", "--d", "1", "--measure"], "argument --d"),
     (["advise", "cube4", "--d", "10", "--measure", "--seed", "-1"], "--seed"),
     (["advise", "cube4", "--d", "10", "--measure", "--workers", "0"], "--workers"),
+    # issue 16: advise --case
+    (["advise", "--case", TINY, "--require", "Q<=0.5"], "argument --require"),
+    (["advise", "--case", TINY, "--require", "foo>=1"], "argument --require"),
+    (["advise", "--case", TINY, "--ppp", "0.1"], "argument --ppp"),
+    (["advise", "--case", TINY, "--ppp", "0.2:0.1:0.01"], "argument --ppp"),
+    (["advise", "--case", TINY, "--trials", "1"], "argument --trials"),
+    (["advise", "--case", TINY, "--refine", "-1"], "argument --refine"),
+    (["advise", "--case", TINY, "--method", "mc"], "argument --method"),
+    (["advise", "--case", TINY, "--d", "10"], "argument --d"),
+    (["advise", "--case", TINY, "--measure"], "argument --measure"),
+    (["advise", "cube4", "--d", "10", "--ppp", "0.1,0.2"], "argument --ppp"),
+    (["advise"], "argument NAME"),
+    (["advise", "--case", TINY, "--store", "{dir}"], "argument --store"),
+    (["advise", "--case", TINY, "--store", "{dir}"], "is a directory, not a store file"),
+    (["advise", "--case", TINY, "--require", "piv<=0.5"], "argument --require"),
+    (["advise", "--case", TINY, "--overwrite"], "argument --overwrite"),
+    (["advise", "--case", TINY, "--workers", "2", "--scheduler", "tcp://127.0.0.1:1"],
+     "argument --workers"),
 ]
 
 

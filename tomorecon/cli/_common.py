@@ -37,11 +37,17 @@ def format_grid(header: list[str], rows: list[list[str]]) -> str:
 
 
 def add_geometry_arguments(p: argparse.ArgumentParser, *, d_help: str,
-                           d_metavar: str = "D", layers: bool = True) -> None:
-    """NAME, --d, --cameras, --layers: how every command names a lattice geometry."""
+                           d_metavar: str = "D", layers: bool = True,
+                           optional: bool = False) -> None:
+    """NAME, --d, --cameras, --layers: how every command names a lattice geometry.
+
+    ``optional``: NAME and --d may be left out (a command with another form,
+    such as ``advise --case``, checks them itself).
+    """
     p.add_argument("name", choices=GEOMETRY_NAMES, metavar="NAME",
+                   nargs="?" if optional else None, default=None,
                    help="one of: " + ", ".join(GEOMETRY_NAMES))
-    p.add_argument("--d", required=True, metavar=d_metavar, help=d_help)
+    p.add_argument("--d", required=not optional, default=None, metavar=d_metavar, help=d_help)
     p.add_argument("--cameras", type=int, default=None, metavar="N",
                    help="camera count for 'square', 3 to 8 (default 4)")
     if layers:

@@ -19,6 +19,11 @@ from tomorecon.cli._common import (
     parse_int,
     pos_int,
 )
+from tomorecon.cli.advise_case_cmd import (
+    add_case_arguments,
+    check_lattice_form,
+    run_case_advice,
+)
 from tomorecon.core.memory import MAX_TRIALS, check_count
 from tomorecon.core.progress import task
 from tomorecon.geometry import build_geometry, check_geometry_memory
@@ -64,32 +69,43 @@ def add_theory_commands(sub: argparse._SubParsersAction, **common) -> None:
     a = sub.add_parser(
         "advise",
         **common,
-        help="seeding advice: the largest seeding with unique recovery expected",
+        help="seeding advice: guarantees for a lattice, measured advice for a rig (--case)",
         description=(
-            "The largest seeding for which unique recovery is expected, in particles, "
-            "particles per pixel and particles per cell: tilde k_delta (Proposition 3.6) for "
-            "the plain matrix, k_crit (Proposition 3.7) for the perturbed one. k_opt and "
-            "k_1/delta are reported as the limits beyond which no guarantee holds."
+            "Lattice form (NAME --d D): the largest seeding for which unique recovery is "
+            "guaranteed, in particles, particles per pixel and particles per cell: tilde "
+            "k_delta (Proposition 3.6) for the plain matrix, k_crit (Proposition 3.7) for the "
+            "perturbed one; k_opt and k_1/delta are the limits beyond which no guarantee "
+            "holds. With --measure, also where half of random seedings are certified unique. "
+            "Rig form (--case CASE.toml): simulate the case's rig, volume and imaging at a "
+            "ladder of seeding densities, several independent seedings each, on Dask; "
+            "reconstruct and score each against its truth, and report the largest ppp that "
+            "meets --require, with an interval, a table per ppp and, with -o, a figure of "
+            "each measure against ppp with the rig's Monte-Carlo thresholds."
         ),
     )
-    add_geometry_arguments(a, d_help="resolution parameter d")
+    add_geometry_arguments(a, d_help="resolution parameter d (lattice form)", optional=True)
     a.add_argument("--perturbed", action="store_true",
                    help="advice for the perturbed matrix (rests on k_crit)")
-    a.add_argument("--method", choices=METHODS, default=None,
-                   help="how N_R, N_C are computed (default: closed form where one exists)")
+    a.add_argument("--method", default=None, metavar="M",
+                   help="lattice form: how N_R, N_C are computed, closed, exact or mc "
+                        "(default: closed form where one exists); --case: the reconstruction "
+                        "method, lp, l1, mart or smart (default: the case's)")
     a.add_argument("--measure", action="store_true",
                    help="also measure where half of random seedings are certified unique "
                         "(bisection on k), for the plain and the perturbed matrix")
     a.add_argument("--trials", type=pos_int, default=None, metavar="T",
                    help="Monte-Carlo trials per particle count (default 200); with --measure, "
-                        f"instances per evaluated k (default {DEFAULT_TRIALS}, at least 2)")
-    a.add_argument("--seed", type=nonneg_int, default=0, metavar="S",
+                        f"instances per evaluated k (default {DEFAULT_TRIALS}, at least 2); "
+                        "with --case, independent seedings per ppp (default 3, at least 2)")
+    a.add_argument("--seed", type=nonneg_int, default=None, metavar="S",
                    help="Monte-Carlo seed; with --measure, the seed of every instance "
-                        "(default 0)")
-    a.add_argument("--workers", type=pos_int, default=None, metavar="N",
-                   help="with --measure, processes that certify instances side by side "
-                        "(default: every core); the answer does not depend on it")
+                        "(default 0); with --case, of every seeding (default: the case's)")
+    a.add_argument("--workers", type=nonneg_int, default=None, metavar="N",
+                   help="with --measure or --case, processes working side by side (default: "
+                        "every core; --case 0: in this process); the answer does not "
+                        "depend on it")
     a.add_argument("--json", action="store_true", help="print one JSON object")
+    add_case_arguments(a)
     add_memory_argument(a)
     a.set_defaults(func=run_advise)
 
@@ -219,20 +235,38 @@ def _measured_advice(args: argparse.Namespace, d: int) -> int:
             "—" if pt.k50 is None else f"{pt.k50:.0f}",
             f"{'—' if lo is None else lo} to {'—' if hi is None else hi}",
             f"{pt.n_instances} ({len(pt.rows)} k's)", f"{pt.seconds:.0f} s"])
-    header = ["matrix", "guarantee k", "measured 50 % k",
+    header = ["matrix", "guarantee k (guarantee)", "measured 50 % k (certificate)",
               f"interval ({pt.confidence:.0%} Wilson)", "instances", "time"]
     print(f"{g['name']} d={d}: {g['n_cameras']} cameras, {g['n_cells']:,} cells; seed "
           f"{args.seed}, {trials} instances per k in the bisection")
     print()
     print(format_grid(header, rows))
     print()
-    print("The guarantee is a bound that holds with high probability: seed below it to be "
-          "safe. The measurement is where half of random seedings are certified unique: "
-          "beyond it ghosts are the rule.")
+    print("The two answer different questions and do not contradict each other. The "
+          "guarantee (Propositions 3.6, 3.7) is a bound that holds with high probability: "
+          "seed below it to be safe. The measurement is where half of random seedings are "
+          "certified unique by the uniqueness certificate: beyond it ghosts are the rule. "
+          "When you must choose, believe the measurement for what typically happens and "
+          "the guarantee for what is safe; both assume exact, noise-free data (for noise and "
+          "your camera rig, use advise --case).")
     return 0
 
 
 def run_advise(args: argparse.Namespace) -> int:
+    if args.case is not None:
+        return run_case_advice(args)
+    check_lattice_form(args)
+    for value, name in ((args.name, "NAME"), (args.d, "--d")):
+        if value is None:
+            raise UsageError(f"argument {name}: required (or give --case CASE.toml for "
+                             f"measured advice on a rig)")
+    if args.method is not None and args.method not in METHODS:
+        raise UsageError(f"argument --method: invalid choice: {args.method!r} (choose from "
+                         f"{', '.join(METHODS)}; lp, l1, mart and smart go with --case)")
+    if args.workers == 0:
+        raise UsageError("argument --workers: must be >= 1 with --measure")
+    if args.seed is None:
+        args.seed = 0
     d = parse_int("--d", args.d)
     if args.measure:
         return _measured_advice(args, d)
@@ -245,7 +279,8 @@ def run_advise(args: argparse.Namespace) -> int:
     rows = [("geometry", f"{advice.geometry['name']} d={d}, {advice.geometry['n_cameras']} "
                          f"cameras, {'perturbed' if advice.perturbed else 'plain'} matrix"),
             ("rests on", f"{THRESHOLD_LABELS[advice.criterion]} "
-                         f"({THRESHOLD_SOURCES[advice.criterion]})")]
+                         f"({THRESHOLD_SOURCES[advice.criterion]})"),
+            ("evidence", "guarantee" if args.method != "mc" else "Monte Carlo")]
     if advice.k is None:
         rows.append(("largest seeding", "no limit from this criterion"))
     else:
@@ -259,4 +294,8 @@ def run_advise(args: argparse.Namespace) -> int:
     print(format_table(rows))
     print()
     print(advice.message)
+    print()
+    print("This is a guarantee for exact, noise-free data; advise NAME --d D --measure adds "
+          "where half of random seedings are certified unique, and advise --case measures a "
+          "camera rig with its noise.")
     return 0
