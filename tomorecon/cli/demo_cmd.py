@@ -44,10 +44,11 @@ def run_demo_cmd(args: argparse.Namespace) -> int:
     check_target(args.out, "demo", overwrite=args.overwrite, option="argument -o/--out",
                  overwrite_option="--overwrite")  # before the run, not after it
     result = run_demo(quick=args.quick)  # its steps are progress tasks (cli.progress)
-    with task("demo 5/5: figures, 3D scenes and the report"):
+    with task("demo 6/6: figures, 3D scenes and the report"):
         files = write_demo(result, args.out, overwrite=args.overwrite, say=_note, started=t0)
     smart = result.camera["smart"]
-    print(f"demo: {result.experiment.particles[0].n} particles, SMART Q = {smart.quality:.3f} "
+    print(f"demo: {result.experiment.particles[0].n} particles, SMART quality Q = "
+          f"{smart.quality:.3f} (correlation with the true volume) "
           f"({smart.match.n_ghosts} ghosts, {smart.match.n_missed} missed); cube4 "
           f"d={result.lattice_d}: {result.advice_plain.message.split(':')[0]}")
     print(f"report: {files['html']} and {files['markdown']} ({time.perf_counter() - t0:.1f} s)")

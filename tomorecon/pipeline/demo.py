@@ -9,8 +9,8 @@ the uniqueness certificate), l1, MART and SMART, the closed-form thresholds
 and the seeding advice. :mod:`tomorecon.report.demo` draws its pictures and turns it into
 ``report.html`` and ``report.md``.
 
-Each step is a task of :mod:`tomorecon.core.progress` named ``demo N/5: ...`` (the
-fifth, the report, is the command's), with the tasks of the library calls it makes
+Each step is a task of :mod:`tomorecon.core.progress` named ``demo N/6: ...`` (the
+sixth, the report, is the command's), with the tasks of the library calls it makes
 nested inside.
 """
 
@@ -69,6 +69,8 @@ class DemoResult(CompactRepr):
     reduced_model: object = None  # ExpectedDims of cube4 at lattice_d
     reduced_ks: object = None  # the k at which the model is drawn
     reduced_mc: object = None  # MonteCarloDims at a few k
+    ladder: object = None  # LadderResult: the measured seeding curve of the rig
+    ladder_rows: list = field(default_factory=list)  # its seedings, one row each
 
     def _repr_items(self) -> list[tuple[str, str]]:
         camera = ", ".join(f"{m} Q={short_value(r.quality)}" for m, r in self.camera.items())
@@ -83,8 +85,8 @@ class DemoResult(CompactRepr):
 def run_demo(progress: Callable[[str], None] | None = None, quick: bool = False) -> DemoResult:
     """Run the tour. ``quick`` shrinks it (for tests of the report machinery).
 
-    Its four steps are tasks of :mod:`tomorecon.core.progress`, ``demo 1/5: ...``
-    to ``demo 4/5: ...``; ``progress(message)``, if given, is also called with a
+    Its four steps are tasks of :mod:`tomorecon.core.progress`, ``demo 1/6: ...``
+    to ``demo 4/6: ...``; ``progress(message)``, if given, is also called with a
     line on each step as it starts.
     """
     from dataclasses import replace
@@ -107,16 +109,16 @@ def run_demo(progress: Callable[[str], None] | None = None, quick: bool = False)
     if quick:
         case = replace(case, rig=replace(case.rig, image_size=(40, 40)),
                        volume=replace(case.volume, size=(3.6, 3.6, 0.9)))
-    say(f"[1/5] synthesising {case.name}: seeding, flow, rendering 4 camera images")
-    with progress_task(f"demo 1/5: synthesising the {case.name} case"):
+    say(f"[1/6] synthesising {case.name}: seeding, flow, rendering 4 camera images")
+    with progress_task(f"demo 1/6: synthesising the {case.name} case"):
         exp = run_case(case)
     res = DemoResult(case, exp)
-    say(f"[2/5] camera reconstruction: weight matrix, reduction, SMART, MART, l1 "
+    say(f"[2/6] camera reconstruction: weight matrix, reduction, SMART, MART, l1 "
         f"({exp.particles[0].n} particles)")
     system = None
     camera_methods = (("smart", {}), ("mart", {"n_sweeps": 10}),
                       ("l1", {"max_iter": 100 if quick else 300}))
-    with progress_task(f"demo 2/5: camera reconstruction, {exp.particles[0].n} particles",
+    with progress_task(f"demo 2/6: camera reconstruction, {exp.particles[0].n} particles",
                        len(camera_methods), "method") as step:
         for method, opts in camera_methods:
             res.camera[method] = reconstruct_case(case, method, experiment=exp, system=system,
@@ -134,12 +136,12 @@ def run_demo(progress: Callable[[str], None] | None = None, quick: bool = False)
     k_low = int(0.8 * crit["tilde_k_delta"].k)
     k_high = int(1.4 * crit["k_crit"].k)
     res.lattice_k = (k_low, k_high)
-    say(f"[3/5] cube4 d={d}: LP with the uniqueness certificate, l1, MART, SMART at "
+    say(f"[3/6] cube4 d={d}: LP with the uniqueness certificate, l1, MART, SMART at "
         f"k = {k_low} (below ~k_delta) and k = {k_high} (above k_crit)")
     rng = np.random.default_rng(case.seed)
     lattice_methods = (("lp", {}), ("l1", {}), ("mart", {"n_sweeps": 500}),
                        ("smart", {"n_sweeps": 2000}))
-    with progress_task(f"demo 3/5: cube4 d={d} at k = {k_low} and {k_high}",
+    with progress_task(f"demo 3/6: cube4 d={d} at k = {k_low} and {k_high}",
                        2 * len(lattice_methods), "solve") as step:
         for label, k in (("below", k_low), ("above", k_high)):
             inst = make_lattice_instance(geom, k, rng)
@@ -148,17 +150,43 @@ def run_demo(progress: Callable[[str], None] | None = None, quick: bool = False)
                 res.lattice[(label, method)] = reconstruct_instance(
                     inst, method, certify=(method == "lp"), exact_tol=tol, **opts)
                 step.advance()
-    say("[4/5] thresholds, expected reduced sizes and Monte Carlo")
+    say("[4/6] thresholds, expected reduced sizes and Monte Carlo")
     rows = [ComparisonRow(method, res.lattice_k[0 if label == "below" else 1], 1,
                           float(rep.exact), rep.quality, float(rep.n_ghosts),
                           float(rep.n_missed), rep.result.seconds)
             for (label, method), rep in res.lattice.items()]
     res.comparison = sorted(rows, key=lambda r: (r.method, r.particles))
-    with progress_task("demo 4/5: thresholds and Monte Carlo"):
+    with progress_task("demo 4/6: thresholds and Monte Carlo"):
         res.threshold_curves = [critical_sparsities(cube4(dd)) for dd in range(10, 45, 5)]
         res.reduced_model = expected_dims(geom)
         res.reduced_ks = np.geomspace(5, 20 * geom.n_cells ** (2 / 3), 200)
         res.reduced_mc = monte_carlo_dims(
             geom, np.unique(np.geomspace(10, 5 * d**2, 10).astype(int)), 20, rng=0)
+    say("[5/6] the measured seeding curve of the rig: a quick ladder of seedings")
+    with progress_task("demo 5/6: seeding ladder of the rig"):
+        res.ladder, res.ladder_rows = quick_ladder(case, quick)
     res.seconds = time.perf_counter() - t0
     return res
+
+
+#: The demo's quick ladder: seedings (ppp), seedings per ppp, refinement rounds.
+DEMO_LADDER = ((0.0125, 0.025, 0.05, 0.1, 0.2, 0.4), 3, 2)
+
+
+def quick_ladder(case: CaseConfig, quick: bool = False):
+    """The demo rig's measured seeding curve (``advise --case`` in small), in this process."""
+    from tomorecon.pipeline.seeding_ladder import (
+        DEFAULT_REQUIRE,
+        LadderSpec,
+        MemoryLadderStore,
+        parse_requirements,
+        run_ladder,
+    )
+
+    ppps, trials, refine = ((0.02, 0.08), 2, 0) if quick else DEMO_LADDER
+    spec = LadderSpec(case, case.reconstruction.method, trials=trials, seed=case.seed)
+    store = MemoryLadderStore()
+    result = run_ladder(spec, ppps, parse_requirements(DEFAULT_REQUIRE), store,
+                        refine=refine, n_workers=0, thresholds=not quick)
+    rows = store.rows()
+    return result, rows

@@ -17,6 +17,13 @@ from collections.abc import Callable
 from pathlib import Path
 
 from tomorecon.io.output_set import OutputSet
+from tomorecon.theory.evidence import (
+    Q_DEFINITION,
+    certificate_finding,
+    exact_finding,
+    reconcile,
+    threshold_finding,
+)
 
 
 def write_demo(result, out_dir: str | Path, *, overwrite: bool = False,
@@ -193,16 +200,28 @@ def write_report(result, out_dir: str | Path, figures: dict[str, tuple[str, Path
                      f"{d['solve_seconds']:.2f}"])
     table(["method", "status", "Q", "particles found", "ghosts", "missed",
            "position error (µm rms)", "seconds"], rows)
+    para(f"{Q_DEFINITION}. Ghosts are peaks above a fifth of a typical particle's peak with "
+         f"no particle within 2 voxels; missed particles have no such peak.")
     figure("scene_volume")
-    v = result.camera_thresholds
-    if v is not None:
-        text = (f"Seeding against the rig's Monte-Carlo critical sparsities: {v.prediction} "
-                f"({exp.particles[0].n} particles; the relevant threshold "
-                f"{'k_crit' if v.perturbed else '~k_delta'} = "
-                f"{'none' if v.safe_k is None else f'{v.safe_k:.0f}'}). The rough ghost "
-                f"estimate of the TomoPIV literature is "
-                f"{smart.ghost_estimate:.2g} ghosts per particle.")
-        para(text, "warning" if v.warning else "advice")
+    depth = smart.depth()
+    sn = depth["snr"]
+    if sn["n_outside"]:
+        para(f"Without ground truth, an experimentalist checks the depth profile: the mean "
+             f"reconstructed intensity per plane. Inside the "
+             f"{'declared light sheet' if sn['slab'] == 'declared' else 'detected slab'} "
+             f"(z {sn['z0_mm']:.3g} to {sn['z1_mm']:.3g} mm) it is {sn['inside']:.3g}, "
+             f"outside {sn['outside']:.3g}: SNR {sn['snr']:.3g}. Intensity outside the "
+             f"lit slab can only be ghosts and noise.")
+    else:
+        para("Without ground truth, an experimentalist checks the depth profile: the mean "
+             "reconstructed intensity per plane. This volume is lit through its whole "
+             "depth, so no plane lies outside the slab and there is no SNR to read; a case "
+             "with a thinner light sheet ([illumination]) shows one.")
+    figure("depth")
+    verdict = smart.verdict()
+    para(f"Verdict: {verdict.summary}. The rough ghost estimate of the TomoPIV literature "
+         f"is {smart.ghost_estimate:.2g} ghosts per particle.",
+         "advice" if verdict.believed is None or verdict.believed.favourable else "warning")
 
     heading(f"3. The paper's cube with 4 cameras, d = {result.lattice_d}")
     crit = result.lattice_thresholds
@@ -214,10 +233,17 @@ def write_report(result, out_dir: str | Path, figures: dict[str, tuple[str, Path
     for label, k in zip(("below", "above"), result.lattice_k, strict=True):
         reps = {m: r for (lab, m), r in result.lattice.items() if lab == label}
         lp = reps.get("lp")
-        uniq = "—" if lp is None or lp.verdict is None else _fmt(lp.verdict.unique)
-        para(f"k = {k} particles ({label} the threshold): certified unique: {uniq}; "
-             f"{lp.seeding.prediction if lp is not None and lp.seeding else ''}.",
-             "warning" if lp is not None and lp.seeding and lp.seeding.warning else "advice")
+        findings = []
+        if lp is not None:
+            findings.append(exact_finding(bool(lp.exact), float(lp.max_error)))
+            if lp.verdict is not None:
+                findings.append(certificate_finding(lp.verdict))
+            if lp.seeding is not None:
+                findings.append(threshold_finding(lp.seeding))
+        verdict = reconcile(findings)
+        para(f"k = {k} particles ({label} the threshold), LP: {verdict.summary}.",
+             "advice" if verdict.believed is None or verdict.believed.favourable
+             else "warning")
         table(["method", "status", "exact", "Q", "ghost cells", "missed", "seconds"],
               [[m, r.result.status.value, _fmt(r.exact), _fmt(r.quality), str(r.n_ghosts),
                 str(r.n_missed), f"{r.result.seconds:.3f}"] for m, r in reps.items()])
@@ -225,9 +251,25 @@ def write_report(result, out_dir: str | Path, figures: dict[str, tuple[str, Path
     figure("thresholds")
     figure("reduced")
 
-    heading("4. Seeding advice")
-    para(result.advice_plain.message, "advice")
-    para(result.advice_perturbed.message, "advice")
+    heading("4. Seeding advice for the cube (guarantees)")
+    para(result.advice_plain.message + " (evidence: guarantee)", "advice")
+    para(result.advice_perturbed.message + " (evidence: guarantee)", "advice")
+
+    lad = result.ladder
+    if lad is not None:
+        from tomorecon.pipeline.seeding_ladder import describe_answer
+        from tomorecon.report.advice import ladder_rows, verdict_text
+
+        heading("5. Seeding measured on this rig")
+        para(f"The experiment's rig, volume, imaging and method, seeded at "
+             f"{len(lad.points)} densities with {lad.spec.trials} independent seedings each, "
+             f"reconstructed and scored against the truth (what tomorecon advise --case "
+             f"does, here as a quick ladder).")
+        header, trows = ladder_rows(lad)
+        table(header, trows)
+        para(describe_answer(lad), "advice")
+        para(verdict_text(lad))
+        figure("ladder")
 
     md_text = "\n".join(md).rstrip() + "\n"
     (out / "report.md").write_text(md_text)
@@ -263,7 +305,7 @@ def make_figures(result, out: Path, say: Callable[[str], None] = print) -> dict:
         truth = exp.particles[0].positions
         det = smart.detected
         scene.render_particles(
-            truth, detected=det[m.detected_matched], ghosts=det[~m.detected_matched],
+            truth, detected=det[m.detected_matched], ghosts=m.ghost_positions,
             missed=truth[~m.true_matched], path=figdir / "scene_particles.png",
             region=exp.grid.region_mesh(), window_size=(900, 650), title="SMART vs truth")
         figs["scene_particles"] = ("The volume and its particles: true, found by SMART "
@@ -288,6 +330,18 @@ def make_figures(result, out: Path, say: Callable[[str], None] = print) -> dict:
         for name in ("scene_particles.png", "scene_rig.png", "scene_volume.png"):
             if figdir / name not in kept:  # a scene that failed half-way
                 (figdir / name).unlink(missing_ok=True)
+    smart = result.camera["smart"]
+    F.plot_depth_profile(smart.depth(), figdir / "depth_profile.png",
+                         title="SMART reconstruction: mean intensity across the depth")
+    figs["depth"] = ("Depth profile of the SMART reconstruction: mean intensity per z plane, "
+                     "the lit slab shaded", figdir / "depth_profile.png")
+    if result.ladder is not None:
+        from tomorecon.viz.advice_figures import plot_seeding_ladder
+
+        plot_seeding_ladder(result.ladder, result.ladder_rows, figdir / "ladder.png")
+        figs["ladder"] = ("The rig's measured seeding curve: every measure against ppp, the "
+                          "requirements (dashed), the answer (green) and the Monte-Carlo "
+                          "thresholds (grey)", figdir / "ladder.png")
     F.plot_comparison(result.comparison, figdir / "comparison.png",
                       title=f"cube4 d={result.lattice_d}: methods on identical instances")
     figs["comparison"] = ("Exact recovery, Q and ghost cells per method on the cube",
