@@ -21,6 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from tomorecon.core.errors import TomoreconError
+from tomorecon.metrics.phase import monotone_fit
 
 #: Extension stops here: a seeding denser than 1 particle per pixel images nothing but blur.
 MAX_PPP = 1.0
@@ -199,30 +200,6 @@ def ladder_points(rows: Sequence[dict], requirements: Sequence[Requirement] = ()
             ok &= np.array([np.isfinite(x) and r.margin(float(x)) >= 0 for x in v])
         out = [dataclasses.replace(p, meets=bool(m)) for p, m in zip(out, ok, strict=True)]
     return out
-
-
-def monotone_fit(values: Sequence[float], weights: Sequence[float] | None = None,
-                 increasing: bool = True) -> np.ndarray:
-    """The weighted least-squares monotone fit of ``values`` (pool adjacent violators).
-
-    Isotonic regression: the nondecreasing (or, with ``increasing`` False,
-    nonincreasing) sequence closest to ``values`` in weighted squares. A
-    seeding ladder's measures degrade with the seeding (Q falls, ghosts rise);
-    the fit pools the ups and downs that only the finite number of seedings
-    put there, so that one unlucky ppp does not end the ladder early.
-    """
-    y = np.asarray(values, dtype=float)
-    w = np.ones_like(y) if weights is None else np.asarray(weights, dtype=float)
-    if not increasing:
-        return -monotone_fit(-y, w, True)
-    blocks: list[list[float]] = []  # [weighted mean, weight, count]
-    for yi, wi in zip(y, w, strict=True):
-        blocks.append([yi, wi, 1])
-        while len(blocks) > 1 and blocks[-2][0] > blocks[-1][0]:
-            m2, w2, n2 = blocks.pop()
-            m1, w1, n1 = blocks.pop()
-            blocks.append([(m1 * w1 + m2 * w2) / (w1 + w2), w1 + w2, n1 + n2])
-    return np.concatenate([np.full(n, m) for m, _, n in blocks]) if blocks else y
 
 
 def fitted(points: Sequence[LadderPoint], req: Requirement, side: str = "mean") -> np.ndarray:

@@ -1,13 +1,16 @@
-"""Rates of a phase-transition sweep: probabilities per (d, rho) and the 50 % crossing."""
+"""Rates of a phase-transition sweep: probabilities per (d, rho), the 50 % crossing, monotone
+fits and Wilson intervals."""
 
 from __future__ import annotations
 
+import math
 import numbers
 from collections.abc import Mapping, Sequence
+from statistics import NormalDist
 
 import numpy as np
 
-from tomorecon.core.checks import as_real_array
+from tomorecon.core.checks import as_real_array, check_float, check_int
 from tomorecon.core.errors import TomoreconError
 
 #: What every row of a sweep must carry (``methods`` too when methods are asked for).
@@ -122,3 +125,62 @@ def half_crossing(ks: Sequence[float], ps: Sequence[float]) -> float | None:
         if ps[i - 1] >= 0.5 > ps[i]:
             return float(ks[i - 1] + (ps[i - 1] - 0.5) / (ps[i - 1] - ps[i]) * (ks[i] - ks[i - 1]))
     return None
+
+
+def monotone_fit(values: Sequence[float], weights: Sequence[float] | None = None,
+                 increasing: bool = True) -> np.ndarray:
+    """The weighted least-squares monotone fit of ``values`` (pool adjacent violators).
+
+    Isotonic regression: the nondecreasing (or, with ``increasing`` False,
+    nonincreasing) sequence closest to ``values`` in weighted squares. Rates
+    that can only fall as the seeding grows (certified uniqueness, Q) or only
+    rise (ghosts) are fitted so, and the fit pools the ups and downs that only
+    the finite number of trials put there.
+    """
+    y = np.asarray(values, dtype=float)
+    w = np.ones_like(y) if weights is None else np.asarray(weights, dtype=float)
+    if not increasing:
+        return -monotone_fit(-y, w, True)
+    blocks: list[list[float]] = []  # [weighted mean, weight, count]
+    for yi, wi in zip(y, w, strict=True):
+        blocks.append([yi, wi, 1])
+        while len(blocks) > 1 and blocks[-2][0] > blocks[-1][0]:
+            m2, w2, n2 = blocks.pop()
+            m1, w1, n1 = blocks.pop()
+            blocks.append([(m1 * w1 + m2 * w2) / (w1 + w2), w1 + w2, n1 + n2])
+    return np.concatenate([np.full(n, m) for m, _, n in blocks]) if blocks else y
+
+
+def wilson_interval(successes: int, n: int, confidence: float = 0.95) -> tuple[float, float]:
+    """Wilson score interval of a binomial probability.
+
+    Parameters
+    ----------
+    successes : int
+        Successes, 0 to ``n``.
+    n : int
+        Trials, at least 1.
+    confidence : float
+        Two-sided level, in (0, 1).
+
+    Returns
+    -------
+    (low, high) : tuple of float
+        ``(p + z²/2n ± z sqrt(p(1-p)/n + z²/4n²)) / (1 + z²/n)`` with
+        ``p = successes / n`` and ``z`` the normal quantile of ``(1 + confidence) / 2``.
+
+    References
+    ----------
+    .. [1] E. B. Wilson, J. Am. Stat. Assoc. 22, 209-212 (1927),
+       doi:10.1080/01621459.1927.10502953
+    """
+    n = check_int("n", n, minimum=1)
+    successes = check_int("successes", successes, minimum=0, maximum=n)
+    confidence = check_float("confidence", confidence, minimum=0.0, maximum=1.0)
+    if not 0.0 < confidence < 1.0:
+        raise TomoreconError(f"confidence must lie strictly between 0 and 1, got {confidence}")
+    z = NormalDist().inv_cdf(0.5 + confidence / 2)
+    p = successes / n
+    centre = (p + z * z / (2 * n)) / (1 + z * z / n)
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
+    return max(0.0, centre - half), min(1.0, centre + half)

@@ -44,7 +44,6 @@ import time
 from concurrent.futures import ProcessPoolExecutor
 from contextlib import nullcontext
 from dataclasses import dataclass
-from statistics import NormalDist
 
 import numpy as np
 
@@ -52,47 +51,16 @@ from tomorecon.core.checks import check_bool, check_float, check_int
 from tomorecon.core.display import CompactRepr, short_value
 from tomorecon.core.errors import TomoreconError
 from tomorecon.core.progress import task as progress_task
-from tomorecon.metrics.phase import half_crossing
+from tomorecon.metrics.phase import (  # wilson_interval: re-exported
+    half_crossing,
+    monotone_fit,
+    wilson_interval,
+)
 from tomorecon.pipeline.phase import MATRIX_KEY
 
 #: Instances per evaluated k during bisection, by default: cube4 at d = 30
 #: answers in a few minutes for both matrices on one core with it.
 DEFAULT_TRIALS = 12
-
-
-def wilson_interval(successes: int, n: int, confidence: float = 0.95) -> tuple[float, float]:
-    """Wilson score interval of a binomial probability.
-
-    Parameters
-    ----------
-    successes : int
-        Successes, 0 to ``n``.
-    n : int
-        Trials, at least 1.
-    confidence : float
-        Two-sided level, in (0, 1).
-
-    Returns
-    -------
-    (low, high) : tuple of float
-        ``(p + z²/2n ± z sqrt(p(1-p)/n + z²/4n²)) / (1 + z²/n)`` with
-        ``p = successes / n`` and ``z`` the normal quantile of ``(1 + confidence) / 2``.
-
-    References
-    ----------
-    .. [1] E. B. Wilson, J. Am. Stat. Assoc. 22, 209-212 (1927),
-       doi:10.1080/01621459.1927.10502953
-    """
-    n = check_int("n", n, minimum=1)
-    successes = check_int("successes", successes, minimum=0, maximum=n)
-    confidence = check_float("confidence", confidence, minimum=0.0, maximum=1.0)
-    if not 0.0 < confidence < 1.0:
-        raise TomoreconError(f"confidence must lie strictly between 0 and 1, got {confidence}")
-    z = NormalDist().inv_cdf(0.5 + confidence / 2)
-    p = successes / n
-    centre = (p + z * z / (2 * n)) / (1 + z * z / n)
-    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
-    return max(0.0, centre - half), min(1.0, centre + half)
 
 
 _WORKER: dict = {}
@@ -114,18 +82,6 @@ def _certified(geom, seed: int, k: int, trial: int) -> bool:
 
 def _certified_in_worker(key: tuple[int, int]) -> bool:
     return _certified(_WORKER["geom"], _WORKER["seed"], *key)
-
-
-def _isotonic_decreasing(p: np.ndarray, w: np.ndarray) -> np.ndarray:
-    """Weighted least-squares non-increasing fit (pool adjacent violators)."""
-    blocks: list[list[float]] = []  # [value, weight, count]
-    for pi, wi in zip(p, w, strict=True):
-        blocks.append([float(pi), float(wi), 1])
-        while len(blocks) > 1 and blocks[-2][0] < blocks[-1][0]:
-            v2, w2, c2 = blocks.pop()
-            v1, w1, c1 = blocks.pop()
-            blocks.append([(v1 * w1 + v2 * w2) / (w1 + w2), w1 + w2, c1 + c2])
-    return np.concatenate([np.full(c, v) for v, _, c in blocks])
 
 
 def estimate_half_point(rows, confidence: float = 0.95
@@ -155,7 +111,7 @@ def estimate_half_point(rows, confidence: float = 0.95
     ks = np.array([r[0] for r in rows], dtype=float)
     n = np.array([r[1] for r in rows], dtype=float)
     s = np.array([r[2] for r in rows], dtype=float)
-    fit = _isotonic_decreasing(s / n, n)
+    fit = monotone_fit(s / n, n, increasing=False)
     k50 = half_crossing(ks, fit) if ks.size > 1 else None
     bounds = [wilson_interval(si, ni, confidence) for _, ni, si in rows]
     ref_lo = k50 if k50 is not None else (ks[-1] if fit[-1] >= 0.5 else ks[0])
