@@ -200,6 +200,9 @@ CASES = [
     (["advise", "cube4", "--d", "1", "--measure"], "argument --d"),
     (["advise", "cube4", "--d", "10", "--measure", "--seed", "-1"], "--seed"),
     (["advise", "cube4", "--d", "10", "--measure", "--workers", "0"], "--workers"),
+    (["advise", "cube4", "--d", "10", "--plot", "{tmp}/m.png"], "argument --plot"),
+    (["advise", "cube4", "--d", "10", "--measure", "--plot", "{tmp}/m.txt"], "--plot"),
+    (["advise", "--case", TINY, "--plot", "{tmp}/m.png"], "argument --plot"),
     # issue 16: advise --case
     (["advise", "--case", TINY, "--require", "Q<=0.5"], "argument --require"),
     (["advise", "--case", TINY, "--require", "foo>=1"], "argument --require"),

@@ -136,3 +136,28 @@ def test_depth_profile_figures_shade_the_slab():
     assert labels[0].startswith("a: SNR") and "lit slab" in labels
     for (ta, a), (tb, b) in itertools.combinations(drawn_labels(fig), 2):
         assert not a.overlaps(b), f"{ta!r} overlaps {tb!r}"
+
+
+def test_uniqueness_point_figure_marks_guarantee_and_measurement():
+    from tomorecon.geometry import cube4
+    from tomorecon.pipeline.uniqueness_point import UniquenessPoint
+    from tomorecon.theory import critical_sparsities, seeding_advice
+    from tomorecon.viz.advice_figures import plot_uniqueness_points
+
+    crit = critical_sparsities(cube4(10))
+    g = {"name": "cube4", "d": 10, "n_cameras": 4, "n_cells": 1000}
+    measured = []
+    for perturbed in (False, True):
+        adv = seeding_advice(crit, perturbed=perturbed)
+        rows = ((40, 12, 12), (80, 12, 11), (160, 12, 6), (320, 12, 0))
+        measured.append((adv, UniquenessPoint(g, perturbed, 160.0, (80, 320), 0.95, rows,
+                                              (40, 320), 12, 0, 1.0)))
+    fig = plot_uniqueness_points(measured)
+    assert len(fig.axes) == 2
+    for ax, (adv, pt) in zip(fig.axes, measured, strict=True):
+        vertical = {round(float(ln.get_xdata()[0]), 6) for ln in ax.get_lines()
+                    if len(ln.get_xdata()) == 2 and ln.get_xdata()[0] == ln.get_xdata()[1]}
+        assert round(pt.k50, 6) in vertical and round(adv.k, 6) in vertical
+        assert all(c.lines[0].get_linestyle() == "None" for c in ax.containers)
+    for (ta, a), (tb, b) in itertools.combinations(drawn_labels(fig), 2):
+        assert not a.overlaps(b), f"{ta!r} overlaps {tb!r}"

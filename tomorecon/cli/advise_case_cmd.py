@@ -99,6 +99,9 @@ def run_case_advice(args: argparse.Namespace) -> int:
     for dest, name in _LATTICE_ONLY:
         if getattr(args, dest, None) is not None:
             raise UsageError(f"argument {name}: not with --case (the case file sets the rig)")
+    if args.plot is not None:
+        raise UsageError("argument --plot: not with --case; -o DIR writes the figure "
+                         "(ladder.png)")
     for dest, name in _LATTICE_FLAGS:
         if getattr(args, dest, False):
             raise UsageError(f"argument {name}: not with --case; it belongs to the lattice "
@@ -166,6 +169,9 @@ def run_case_advice(args: argparse.Namespace) -> int:
               f"{result.seconds:.0f} s; {where}")
         if written is not None:
             print(f"figure: {written['figure']} (with advice.md, ladder.csv, advice.json)")
+        elif args.out is None:
+            print("figure: -o DIR writes it (ladder.png, with advice.md, ladder.csv and "
+                  "advice.json)")
     if result.interrupted:
         print("tomorecon: interrupted; run the same command with --store to resume",
               file=sys.stderr)

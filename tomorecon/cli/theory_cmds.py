@@ -105,6 +105,9 @@ def add_theory_commands(sub: argparse._SubParsersAction, **common) -> None:
                         "every core; --case 0: in this process); the answer does not "
                         "depend on it")
     a.add_argument("--json", action="store_true", help="print one JSON object")
+    a.add_argument("--plot", default=None, metavar="FILE.png",
+                   help="with --measure, draw the certified-unique fraction against k with "
+                        "the 50 %% point and the guarantee (with --case the figure goes to -o)")
     add_case_arguments(a)
     add_memory_argument(a)
     a.set_defaults(func=run_advise)
@@ -208,6 +211,8 @@ def _measured_advice(args: argparse.Namespace, d: int) -> int:
         raise UsageError("argument --trials: --measure needs at least 2 instances per k")
     check_count("argument --trials", trials, MAX_TRIALS, "instances per evaluated k")
     args.trials = 200
+    if args.plot is not None and not args.plot.lower().endswith(".png"):
+        raise UsageError(f"argument --plot: must name a .png file, got {args.plot!r}")
     limit = _check_sizes(args, d)
     crit = _compute(args, d, limit)
     out = []
@@ -219,6 +224,11 @@ def _measured_advice(args: argparse.Namespace, d: int) -> int:
                                          n_workers=args.workers or os.cpu_count() or 1,
                                          progress=f"uniqueness point, {kind} matrix")
         out.append((seeding_advice(crit, perturbed=perturbed), point))
+    if args.plot is not None:
+        from tomorecon.viz.advice_figures import plot_uniqueness_points
+
+        with atomic_path(args.plot) as tmp:  # never a half-written picture
+            plot_uniqueness_points(out, tmp)
     if args.json:
         print(dump_json({**crit.geometry, "matrices": [
             {"matrix": "perturbed" if adv.perturbed else "plain", "guarantee": adv.to_dict(),
@@ -249,6 +259,8 @@ def _measured_advice(args: argparse.Namespace, d: int) -> int:
           "When you must choose, believe the measurement for what typically happens and "
           "the guarantee for what is safe; both assume exact, noise-free data (for noise and "
           "your camera rig, use advise --case).")
+    if args.plot is not None:
+        print(f"\nfigure: {args.plot}")
     return 0
 
 
@@ -265,6 +277,8 @@ def run_advise(args: argparse.Namespace) -> int:
                          f"{', '.join(METHODS)}; lp, l1, mart and smart go with --case)")
     if args.workers == 0:
         raise UsageError("argument --workers: must be >= 1 with --measure")
+    if args.plot is not None and not args.measure:
+        raise UsageError("argument --plot: only with --measure (or -o DIR with --case)")
     if args.seed is None:
         args.seed = 0
     d = parse_int("--d", args.d)

@@ -117,3 +117,60 @@ def plot_seeding_ladder(result, rows, path: str | Path | None = None, *, dpi: in
     if path is not None:
         save_figure(fig, path, dpi)
     return fig
+
+
+def plot_uniqueness_points(measured, path: str | Path | None = None, *, dpi: int = 110):
+    """Certified uniqueness against k for each matrix, with the guarantee and the 50 % point.
+
+    ``measured`` is a list of ``(guarantee, point)`` pairs: a
+    :class:`~tomorecon.theory.advice.SeedingAdvice` and the
+    :class:`~tomorecon.pipeline.uniqueness_point.UniquenessPoint` of the same
+    matrix (what ``advise --measure`` computes). Each panel shows the fraction
+    of instances certified unique at every evaluated k with its Wilson interval
+    (markers, no lines between them), the monotone fit the 50 % point is read
+    from, the measured point and its interval (green), and the guarantee
+    (grey, dashed).
+    """
+    from matplotlib.figure import Figure
+
+    from tomorecon.metrics.phase import monotone_fit, wilson_interval
+    from tomorecon.theory.critical import THRESHOLD_LABELS
+
+    fig = Figure(figsize=(5.6 * len(measured), 4.8), layout="constrained")
+    axes = np.atleast_1d(fig.subplots(1, len(measured)))
+    for ax, (adv, pt) in zip(axes, measured, strict=True):
+        rows = sorted(pt.rows)
+        k = np.array([r[0] for r in rows], float)
+        n = np.array([r[1] for r in rows], float)
+        s = np.array([r[2] for r in rows], float)
+        rate = s / n
+        lo, hi = np.array([wilson_interval(int(si), int(ni), pt.confidence)
+                           for ni, si in zip(n, s, strict=True)]).T
+        ax.errorbar(k, rate, yerr=[rate - lo, hi - rate], fmt="o", ms=4, capsize=3,
+                    color="C0", label=f"certified unique, {pt.confidence:.0%} Wilson interval")
+        ax.plot(k, monotone_fit(rate, n, increasing=False), "-", color="C0", lw=1, alpha=0.7,
+                label="monotone fit")
+        ax.axhline(0.5, color="0.6", lw=0.8)
+        if pt.k50 is not None:
+            a, b = pt.k_interval
+            ax.axvspan(a if a is not None else k.min(), b if b is not None else k.max(),
+                       color="C2", alpha=0.15, lw=0, label="interval of the 50 % point")
+            ax.axvline(pt.k50, color="C2", lw=2, label=f"measured 50 % point: {pt.k50:.0f}")
+        if adv.k is not None:
+            ax.axvline(adv.k, color="0.35", ls="--", lw=1.2,
+                       label=f"guarantee {THRESHOLD_LABELS[adv.criterion]} = {adv.k:.0f}")
+        ax.set_xscale("log")
+        ax.set_ylim(-0.03, 1.03)
+        ax.set_xlabel("particles k")
+        ax.set_ylabel("fraction certified unique")
+        kind = "perturbed" if pt.perturbed else "plain"
+        ax.set_title(f"{kind} matrix ({pt.n_instances} instances)", fontsize="medium")
+        ax.grid(True, which="both", alpha=0.25)
+        # below the axes: the points fill the panel's corners
+        ax.legend(fontsize="small", loc="upper center", bbox_to_anchor=(0.5, -0.16), ncol=2,
+                  frameon=False)
+    g = measured[0][1].geometry
+    fig.suptitle(f"{g['name']} d={g['d']}: where random seedings stop being certified unique")
+    if path is not None:
+        save_figure(fig, path, dpi)
+    return fig
