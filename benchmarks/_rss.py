@@ -231,3 +231,96 @@ def machine_facts(repo) -> dict:
     return {"date": time.strftime("%Y-%m-%d %H:%M"), "host": platform.node(),
             "cpus": os.cpu_count(), "memory_bytes": mem, "platform": platform.platform(),
             "python": platform.python_version(), "git": rev}
+
+
+# -- process trees (a command and its Dask workers) -------------------------------------
+
+def _children_map() -> dict[int, list[int]]:
+    """Parent pid -> child pids, from /proc/*/stat (field 4 after the command's parens)."""
+    kids: dict[int, list[int]] = {}
+    for entry in os.listdir("/proc"):
+        if not entry.isdigit():
+            continue
+        try:
+            with open(f"/proc/{entry}/stat") as f:
+                text = f.read()
+        except OSError:
+            continue
+        ppid = int(text[text.rfind(")") + 2:].split()[1])
+        kids.setdefault(ppid, []).append(int(entry))
+    return kids
+
+
+def _rss(pid: int) -> int:
+    try:
+        with open(f"/proc/{pid}/status") as f:
+            for line in f:
+                if line.startswith("VmRSS:"):
+                    return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        pass
+    return 0
+
+
+def tree_rss(pid: int) -> tuple[int, int]:
+    """Summed RSS of ``pid`` and every descendant now, and how many processes that is."""
+    kids = _children_map()
+    todo, total, n = [pid], 0, 0
+    while todo:
+        p = todo.pop()
+        total += _rss(p)
+        n += 1
+        todo.extend(kids.get(p, ()))
+    return total, n
+
+
+def run_tree(cmd: list[str], *, timeout: float | None = None, sample: float = 0.2,
+             cwd: str | None = None) -> dict:
+    """Run ``cmd``: exit status, output, wall time, wait4 peak and the sampled tree peak."""
+    import tempfile
+
+    with tempfile.TemporaryFile("w+") as out, tempfile.TemporaryFile("w+") as err:
+        t0 = time.perf_counter()
+        proc = subprocess.Popen(cmd, stdout=out, stderr=err, text=True, cwd=cwd)
+        peak = {"bytes": 0, "processes": 0}
+        done = threading.Event()
+
+        def poll() -> None:
+            while not done.is_set():
+                total, n = tree_rss(proc.pid)
+                if total > peak["bytes"]:
+                    peak["bytes"] = total
+                peak["processes"] = max(peak["processes"], n)
+                if timeout is not None and time.perf_counter() - t0 > timeout:
+                    proc.kill()  # our own child, by its pid
+                done.wait(sample)
+
+        sampler = threading.Thread(target=poll, daemon=True)
+        sampler.start()
+        try:
+            _, status, usage = os.wait4(proc.pid, 0)
+        finally:
+            done.set()
+            sampler.join()
+        wall = time.perf_counter() - t0
+        out.seek(0)
+        err.seek(0)
+        return {"returncode": os.waitstatus_to_exitcode(status), "stdout": out.read(),
+                "stderr": err.read(), "wall_seconds": wall,
+                "wait4_peak_bytes": usage.ru_maxrss * 1024,  # KiB on Linux
+                "tree_peak_bytes": peak["bytes"], "max_processes": peak["processes"],
+                "user_seconds": usage.ru_utime, "system_seconds": usage.ru_stime}
+
+
+
+LOAD_LIMIT, LOAD_WAIT = 1.5, 120.0
+
+
+def wait_for_load() -> dict:
+    """Wait (up to LOAD_WAIT s) while the 1-minute load is above LOAD_LIMIT."""
+    t0 = time.perf_counter()
+    before = os.getloadavg()[0]
+    while os.getloadavg()[0] > LOAD_LIMIT and time.perf_counter() - t0 < LOAD_WAIT:
+        time.sleep(5)
+    return {"load_first": before, "load_before": os.getloadavg()[0],
+            "waited_seconds": time.perf_counter() - t0}
