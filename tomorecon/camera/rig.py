@@ -11,6 +11,7 @@ import numpy as np
 from tomorecon.camera.model import CameraModel
 from tomorecon.camera.pinhole import PinholeCamera, _vec
 from tomorecon.camera.polynomial import PolynomialCamera
+from tomorecon.camera.psf import GaussianPSF
 from tomorecon.core.checks import check_float, check_int
 from tomorecon.core.display import CompactRepr, shape_text, short_value
 from tomorecon.core.errors import TomoreconError
@@ -27,10 +28,15 @@ class CameraRig(CompactRepr):
     provenance : dict
         Where the calibration came from (written by ``tomorecon calibrate`` and
         ``tomorecon selfcal``): plain values a TOML file can hold.
+    psfs : tuple of (GaussianPSF or None), optional
+        Each camera's particle image model (:mod:`tomorecon.camera.psf`), in
+        camera order, None for a camera without one; None (the default) for a
+        rig without any.
     """
 
     cameras: tuple[CameraModel, ...]
     provenance: dict = field(default_factory=dict)
+    psfs: tuple[GaussianPSF | None, ...] | None = None
 
     def __post_init__(self) -> None:
         cams = tuple(self.cameras)
@@ -44,6 +50,22 @@ class CameraRig(CompactRepr):
         if not isinstance(self.provenance, dict):
             raise TomoreconError(f"provenance must be a dict, got {type(self.provenance)!r}")
         object.__setattr__(self, "provenance", dict(self.provenance))
+        if self.psfs is not None:
+            psfs = tuple(self.psfs)
+            if len(psfs) != len(cams):
+                raise TomoreconError(f"psfs must hold one PSF (or None) per camera, "
+                                     f"{len(cams)}, got {len(psfs)}")
+            for p in psfs:
+                if p is not None and not isinstance(p, GaussianPSF):
+                    raise TomoreconError(f"psfs must hold GaussianPSF objects or None, "
+                                         f"got {type(p).__name__}")
+            for cam, p in zip(cams, psfs, strict=True):
+                if (p is not None and p.image_size_px is not None
+                        and tuple(p.image_size_px) != tuple(cam.image_size)):
+                    raise TomoreconError(f"psfs: the PSF of camera {cam.name!r} is for images "
+                                         f"of {p.image_size_px} px, the camera's are "
+                                         f"{tuple(cam.image_size)}")
+            object.__setattr__(self, "psfs", None if all(p is None for p in psfs) else psfs)
 
     @property
     def models(self) -> tuple[str, ...]:
@@ -51,8 +73,22 @@ class CameraRig(CompactRepr):
         return tuple(c.model for c in self.cameras)
 
     def replace_cameras(self, cameras, **provenance) -> CameraRig:
-        """The same rig with new cameras, its provenance extended by ``provenance``."""
-        return CameraRig(tuple(cameras), {**self.provenance, **provenance})
+        """The same rig with new cameras, its provenance extended by ``provenance``.
+
+        The PSFs stay when the new cameras are as many as the old (a recalibration
+        of the same cameras), and are dropped otherwise.
+        """
+        cameras = tuple(cameras)
+        psfs = self.psfs if self.psfs is not None and len(cameras) == len(self.psfs) else None
+        return CameraRig(cameras, {**self.provenance, **provenance}, psfs)
+
+    def psf(self, i: int) -> GaussianPSF | None:
+        """Camera ``i``'s PSF, or None when it has none."""
+        return None if self.psfs is None else self.psfs[i]
+
+    def with_psfs(self, psfs) -> CameraRig:
+        """The same rig with the PSFs ``psfs`` (one per camera, or None)."""
+        return CameraRig(self.cameras, self.provenance, None if psfs is None else tuple(psfs))
 
     def __len__(self) -> int:
         return len(self.cameras)
@@ -85,8 +121,11 @@ class CameraRig(CompactRepr):
                 ("image_size", size), ("n_pixels", short_value(self.n_pixels))]
 
     def to_dict(self) -> dict:
-        out = {"units": {"length": "mm", "angle": "rad", "image": "px"},
-               "cameras": [c.to_dict() for c in self.cameras]}
+        cams = [c.to_dict() for c in self.cameras]
+        for entry, p in zip(cams, self.psfs or (), strict=False):
+            if p is not None:
+                entry["psf"] = p.to_dict()
+        out = {"units": {"length": "mm", "angle": "rad", "image": "px"}, "cameras": cams}
         if self.provenance:
             out["provenance"] = dict(self.provenance)
         return out
@@ -106,7 +145,19 @@ class CameraRig(CompactRepr):
         prov = data.get("provenance", {})
         if not isinstance(prov, dict):
             raise TomoreconError(f"rig: provenance must be a table, got {prov!r}")
-        return cls(tuple(camera_from_dict(c) for c in data.get("cameras", [])), prov)
+        cams, psfs = [], []
+        for c in data.get("cameras", []):
+            if isinstance(c, dict) and "psf" in c:
+                c = dict(c)
+                p = c.pop("psf")
+                try:
+                    psfs.append(GaussianPSF.from_dict(p))
+                except ValueError as exc:
+                    raise TomoreconError(f"camera {c.get('name', len(cams))!r}: {exc}") from exc
+            else:
+                psfs.append(None)
+            cams.append(camera_from_dict(c))
+        return cls(tuple(cams), prov, tuple(psfs))
 
 
 def camera_from_dict(data: dict) -> CameraModel:

@@ -19,6 +19,17 @@ the rig was calibrated). A camera's ``model`` key names its model (default
   ``(X - origin) / scale``, ``terms``, the 19 monomials' names, and ``u_px``,
   ``v_px``, their coefficients).
 
+A camera may carry its particle image model, the Gaussian PSF of
+:class:`~tomorecon.camera.psf.GaussianPSF` (:attr:`CameraRig.psfs
+<tomorecon.camera.CameraRig.psfs>`), as an optional ``psf`` table (the keys of
+:meth:`GaussianPSF.to_dict <tomorecon.camera.psf.GaussianPSF.to_dict>`):
+``model = "gaussian"``, ``sigma_px``, the standard deviation of the particle
+images in pixels (``d_tau = 4 sigma``), one number or rows of numbers, one
+per region, ``regions = [ny, nx]``, and, when set, ``image_size_px = [width,
+height]``, ``n_particles`` (particle images measured per region) and
+``notes``. A rig without PSFs writes no ``psf`` table, so older files load
+unchanged.
+
 In TOML::
 
     # tomorecon camera rig. Units: lengths in mm, angles in rad, image sizes and ...
@@ -30,6 +41,12 @@ In TOML::
     name = "cam1"
     image_size_px = [640, 480]
     ...
+
+    [cameras.psf]           # optional
+    model = "gaussian"
+    sigma_px = [[0.71, 0.74], [0.78, 0.83]]
+    regions = [2, 2]
+    image_size_px = [640, 480]
 
 The format follows the suffix: ``.toml`` or ``.json``. Floats are written in
 their shortest round-trip form, so a saved rig loads back bit for bit, and the output is
@@ -77,7 +94,12 @@ def _check_toml_value(value: object, key: str, depth: int) -> None:
                 if depth >= 1:
                     raise TomoreconError(f"{key}: nested tables are not part of the rig schema")
                 for k, w in v.items():
-                    _check_toml_value(w, f"{key}[{n}].{k}", depth + 1)
+                    if key == "cameras" and k == "psf" and isinstance(w, dict):
+                        # the one sub-table of the schema: a camera's particle image model
+                        for kk, ww in w.items():
+                            _check_toml_value(ww, f"{key}[{n}].{k}.{kk}", depth + 2)
+                    else:
+                        _check_toml_value(w, f"{key}[{n}].{k}", depth + 1)
             else:
                 _check_toml_value(v, key, depth + 1)
     elif isinstance(value, str):

@@ -21,7 +21,9 @@ For every camera of the rig, in rig order:
    nearest to ``(u_p, v_p)``, and ``w`` is renormalised to sum to 1 over the
    window on each axis, so every spot carries exactly ``I`` counts (the
    truncated tails hold less than ``2 (1 - Phi(3 + 1/sigma))`` of the signal
-   per axis, at most 0.27 %). Spots that straddle the frame are cut by it;
+   per axis, at most 0.27 %); this is :func:`tomorecon.camera.psf.render_spots`,
+   the uniform :class:`~tomorecon.camera.psf.GaussianPSF`. Spots that straddle
+   the frame are cut by it;
    particles behind the camera (NaN projection) leave no signal. The spot's
    centroid is the projected position up to two small biases: the window's
    asymmetric cut (at most about 2e-4 px for ``d_tau <= 6`` px, 6e-3 px at
@@ -68,11 +70,11 @@ from collections.abc import Iterable
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.special import ndtr
 
 from tomorecon.camera.model import CameraModel
 from tomorecon.camera.pinhole import PinholeCamera
 from tomorecon.camera.polynomial import PolynomialCamera
+from tomorecon.camera.psf import CHUNK_ENTRIES, render_spots
 from tomorecon.camera.rig import CameraRig
 from tomorecon.core import progress
 from tomorecon.core.checks import RNGLike, as_generator, check_float, check_int
@@ -83,9 +85,9 @@ from tomorecon.synthesis.particles import Particles
 
 BIT_DEPTHS: tuple[int, ...] = (8, 12, 16)
 
-# Entries of the (particles x window) weight arrays per chunk: bounds the
-# temporary memory (about 100 MB over all temporaries) whatever the spot size.
-_CHUNK_ENTRIES = 1 << 22
+# Entries of the (particles x window) weight arrays per chunk of render_spots: bounds
+# the temporary memory (about 100 MB over all temporaries) whatever the spot size.
+_CHUNK_ENTRIES = CHUNK_ENTRIES
 
 
 @dataclass(frozen=True, eq=False, repr=False)
@@ -183,57 +185,6 @@ def sensor_counts(signal: np.ndarray, *, background: float, shot_noise: bool, ga
     if read_noise > 0:
         value = value + rng.normal(0.0, read_noise, size=value.shape)
     return np.clip(np.rint(value), 0, clip_max).astype(dtype)
-
-
-def _axis_weights(centre: np.ndarray, first: np.ndarray, n_win: int,
-                  sigma: float) -> np.ndarray:
-    """Pixel-integrated, window-normalised Gaussian weights, shape (n, n_win).
-
-    ``first`` is the index of each particle's first window pixel.
-    """
-    # edges of the window's pixels relative to the particle, in units of sigma
-    edges = (first[:, None] + (np.arange(n_win + 1) - 0.5)[None, :] - centre[:, None]) / sigma
-    cdf = ndtr(edges)
-    w = np.diff(cdf, axis=1)
-    return w / (cdf[:, -1:] - cdf[:, :1])
-
-
-def _render_signal(uv: np.ndarray, intensities: np.ndarray, shape: tuple[int, int],
-                   sigma: float) -> np.ndarray:
-    """Noise-free particle signal of one camera, shape ``shape``, float64."""
-    height, width = shape
-    half = math.ceil(3.0 * sigma) + 1
-    n_win = 2 * half + 1
-    # nearest pixel; keep only particles whose window overlaps the frame
-    with np.errstate(invalid="ignore"):
-        near = np.floor(uv + 0.5)
-        keep = (np.isfinite(uv).all(axis=1) & (intensities > 0)
-                & (near[:, 0] >= -half) & (near[:, 0] <= width - 1 + half)
-                & (near[:, 1] >= -half) & (near[:, 1] <= height - 1 + half))
-    uv, near, inten = uv[keep], near[keep].astype(np.int64), intensities[keep]
-    # accumulate into a frame padded by twice the window half-width (a kept window
-    # reaches up to 2 half pixels beyond the frame), so that every window pixel has
-    # its own index and nothing needs masking; crop at the end
-    pad = 2 * half
-    pw, ph = width + 2 * pad, height + 2 * pad
-    flat = np.zeros(ph * pw)
-    # window pixel (i, j) of a particle lies at frame (row, col) = near - half + (i, j),
-    # padded flat index (near_row + half + i) * pw + near_col + half + j
-    offs = (np.arange(n_win) * pw)[:, None] + np.arange(n_win)[None, :]
-    base = (near[:, 1] + half) * pw + near[:, 0] + half
-    # particles in raster order: the scattered adds of bincount then hit cache lines
-    order = np.argsort(base, kind="stable")
-    uv, near, inten, base = uv[order], near[order], inten[order], base[order]
-    chunk = max(1, _CHUNK_ENTRIES // (n_win * n_win))
-    for s in range(0, uv.shape[0], chunk):
-        sl = slice(s, s + chunk)
-        first = near[sl] - half  # first window column / row, frame coordinates
-        wx = _axis_weights(uv[sl, 0], first[:, 0], n_win, sigma) * inten[sl, None]
-        wy = _axis_weights(uv[sl, 1], first[:, 1], n_win, sigma)
-        vals = np.einsum("ni,nj->nij", wy, wx)
-        idx = base[sl, None] + offs.ravel()[None, :]
-        flat += np.bincount(idx.ravel(), weights=vals.ravel(), minlength=ph * pw)
-    return flat.reshape(ph, pw)[pad:pad + height, pad:pad + width].copy()
 
 
 def render_memory(rig: CameraRig | CameraModel | Iterable[CameraModel], n_particles: int,
@@ -357,7 +308,8 @@ def render_images(rig: CameraRig | CameraModel | Iterable[CameraModel],
                 visible = (np.isfinite(uv).all(axis=1)
                            & (uv[:, 0] >= -0.5) & (uv[:, 0] < width - 0.5)
                            & (uv[:, 1] >= -0.5) & (uv[:, 1] < height - 0.5))
-            signal = _render_signal(uv, inten, (height, width), sigma)
+            signal = render_spots(uv, inten, (height, width), sigma,
+                                  chunk_entries=_CHUNK_ENTRIES)
             image = sensor_counts(signal, background=background, shot_noise=shot_noise,
                                   gain=gain, read_noise=read_noise, clip_max=clip_max,
                                   dtype=dtype, rng=gen)
