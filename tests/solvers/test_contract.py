@@ -35,6 +35,8 @@ CONTRACT = {
     "l1": ({}, 1e-6),
     "mart": ({"n_sweeps": 5000}, 2e-2),
     "smart": ({"n_sweeps": 10000}, 2e-2),
+    # IPR on the rays: the particles' cells found, their intensities by least squares
+    "ipr": ({}, 1e-7),
 }
 
 
@@ -64,7 +66,12 @@ def test_contract_covers_every_method(method):
 @pytest.mark.parametrize("name", ["cube4(12), k=80", "square(20,4), k=8",
                                   "perturbed cube4(12), k=200"])
 @pytest.mark.parametrize("method", METHODS)
-def test_exact_recovery_below_threshold(instances, method, name):
+def test_exact_recovery_below_threshold(instances, method, name, request):
+    if method == "ipr" and name.startswith("perturbed"):
+        # 200 particles in cube4(12) is 2.1 tilde k_delta: unique (certified), but beyond
+        # IPR's own transition (its exact rate halves near 2 tilde k_delta on cube4 d=20,
+        # docs/ipr.md); strict, so that a better IPR shows here
+        request.applymarker(pytest.mark.xfail(strict=True, reason="beyond IPR's transition"))
     inst = instances[name]
     options, tol = CONTRACT[method]
     res = solve(inst.geometry, inst.b, method, **options)

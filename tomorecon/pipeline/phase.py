@@ -41,8 +41,9 @@ from tomorecon.core.protocols import ResultStore
 
 MATRIX_KEY = 1_000_003
 #: Recovery counts as exact when max |x - x_true| is at most this (per method).
-EXACT_TOL = {"lp": 1e-6, "l1": 1e-6, "mart": 1e-2, "smart": 1e-2}
-METHOD_OPTIONS = {"lp": {}, "l1": {}, "mart": {"n_sweeps": 500}, "smart": {"n_sweeps": 2000}}
+EXACT_TOL = {"lp": 1e-6, "l1": 1e-6, "mart": 1e-2, "smart": 1e-2, "ipr": 1e-6}
+METHOD_OPTIONS = {"lp": {}, "l1": {}, "mart": {"n_sweeps": 500}, "smart": {"n_sweeps": 2000},
+                  "ipr": {}}
 
 
 def _spec_error(parameter: str, detail: str) -> TomoreconError:

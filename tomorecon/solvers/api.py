@@ -26,8 +26,8 @@ from tomorecon.projection.reduce import ReducedSystem, reduce_system
 from tomorecon.solvers._highs import ALGORITHMS, MAX_TOLERANCE, MIN_TOLERANCE, _pow2_scale
 from tomorecon.solvers.result import SolveResult, SolveStatus
 
-Method = Literal["lp", "l1", "mart", "smart"]
-METHODS: tuple[str, ...] = ("lp", "l1", "mart", "smart")
+Method = Literal["lp", "l1", "mart", "smart", "ipr"]
+METHODS: tuple[str, ...] = ("lp", "l1", "mart", "smart", "ipr")
 
 _OPTIONS = {
     "lp": {"objective": None, "box": False, "algorithm": "ipm", "time_limit": None,
@@ -38,6 +38,7 @@ _OPTIONS = {
              "tol": None, "record_history": False, "dtype": "float64", "threads": None},
     "smart": {"n_sweeps": 50, "relaxation": 1.0, "start": "uniform", "tol": None,
               "record_history": False, "dtype": "float64", "threads": None},
+    "ipr": {"n_outer": 20, "n_refine": 4, "min_intensity": 0.1, "max_dark": 1, "rng": None},
 }
 
 
@@ -95,6 +96,12 @@ def _validated_options(method: str, opts: dict, m: int, n: int) -> dict:
         out["lp_tol"] = _optional("lp_tol", opts["lp_tol"], minimum=MIN_TOLERANCE,
                                   maximum=MAX_TOLERANCE)
         return out
+    if method == "ipr":
+        out["n_outer"] = check_int("n_outer", opts["n_outer"], minimum=1)
+        out["n_refine"] = check_int("n_refine", opts["n_refine"], minimum=1)
+        out["min_intensity"] = check_float("min_intensity", opts["min_intensity"], minimum=0.0)
+        out["max_dark"] = check_int("max_dark", opts["max_dark"], minimum=0)
+        return out
     out["record_history"] = check_bool("record_history", opts["record_history"])
     if method == "l1":
         out["max_iter"] = check_int("max_iter", opts["max_iter"], minimum=1)
@@ -146,12 +153,16 @@ def solve(A: object, b: object, method: str = "lp", *, reduce: bool = True,
         only.
     b : array_like, shape (m,)
         Nonnegative measurements.
-    method : {"lp", "l1", "mart", "smart"}
+    method : {"lp", "l1", "mart", "smart", "ipr"}
         ``"lp"``: HiGHS (highspy) over ``{x >= 0, A x = b}`` or the box
         ``[0, 1]^n``; ``"l1"``: ``min 1/2 ||Ax - b||^2 + lam ||x||_1``, x >= 0,
         by FISTA (Beck and Teboulle 2009) with adaptive restart (O'Donoghue and
         Candès 2015); ``"mart"``: multiplicative ART (Elsinga et al. 2006);
-        ``"smart"``: simultaneous MART (Atkinson and Soria 2009).
+        ``"smart"``: simultaneous MART (Atkinson and Soria 2009); ``"ipr"``:
+        Iterative Particle Reconstruction on the rays (Wieneke 2013): particles
+        added where every ray is lit, refined by nonnegative least squares and
+        removed when weak (:func:`tomorecon.solvers.ipr_rays.ipr_rays`); on
+        camera images :func:`tomorecon.camera.ipr.ipr` works in particle space.
     reduce : bool, default True
         Solve the reduced system of Proposition 2.2 and lift the solution back;
         False solves the full system (for comparison).
@@ -181,6 +192,10 @@ def solve(A: object, b: object, method: str = "lp", *, reduce: bool = True,
         default None: :func:`tomorecon.core.threads.get_threads`; the result
         is the same, to the bit, for any count).
         ``smart``: as mart without ``blocks``.
+        ``ipr``: ``n_outer`` (20), ``n_refine`` (4), ``min_intensity`` (0.1, in
+        the units of b: particles weaker than this are removed as ghosts),
+        ``max_dark`` (1: rays a candidate may have emptied once the strict rule
+        stalls; 0 is the strict rule), ``rng`` (ties only).
 
     Returns
     -------
@@ -266,7 +281,8 @@ def solve(A: object, b: object, method: str = "lp", *, reduce: bool = True,
     # brings max b into [1, 2): exact, the same iterates scaled, and far from
     # overflow in squares and float32; the LP backend scales A, b, the costs
     # and the box bound itself (see _highs)
-    scale = 1.0 if method == "lp" else _pow2_scale(b_s)
+    # (IPR's min_intensity is in the units of b: it is not scaled either)
+    scale = 1.0 if method in ("lp", "ipr") else _pow2_scale(b_s)
     x_s, n_iter, status, message, history, objective, info = _dispatch(
         method, P_s, b_s / scale, _scaled_options(method, opts, scale), m, n, cols, rows,
         blocks_full)
@@ -331,6 +347,16 @@ def _dispatch(method, P, b, opts, m_full, n_full, cols, rows, geom_blocks):
         return np.zeros(n), 0, status, message, None, objective, info
     if method == "lp":
         return _run_lp(P.as_matrix(), b, opts, n_full, cols)
+    if method == "ipr":
+        from tomorecon.solvers.ipr_rays import ipr_rays
+
+        res = ipr_rays(P, b, n_outer=opts["n_outer"], n_refine=opts["n_refine"],
+                       min_intensity=opts["min_intensity"], max_dark=opts["max_dark"],
+                       rng=opts["rng"])
+        info = {"particles": int(res.particles.size), "steps": [
+            {"candidates": st.candidates, "added": st.added, "removed": st.removed,
+             "particles": st.particles} for st in res.history]}
+        return res.x, res.n_outer, res.status, res.message, res.residual_history, None, info
     from tomorecon.solvers import _iterative as it
 
     record = opts["record_history"]
