@@ -25,6 +25,7 @@ from tomorecon.cli.geometry_cmd import add_geometry_command
 from tomorecon.cli.phase_cmds import add_phase_commands
 from tomorecon.cli.piv_cmd import add_piv_command
 from tomorecon.cli.progress import cli_progress
+from tomorecon.cli.psf_cmd import add_psf_command
 from tomorecon.cli.reconstruct_cmd import add_reconstruct_command
 from tomorecon.cli.recording_cmd import add_synth_recording_command
 from tomorecon.cli.render_cmd import add_render_command
@@ -63,6 +64,7 @@ def build_parser(width: int | None = None) -> argparse.ArgumentParser:
     add_synth_recording_command(sub, **common)
     add_calibrate_command(sub, **common)
     add_selfcal_command(sub, **common)
+    add_psf_command(sub, **common)
     add_phase_commands(sub, **common)
     add_demo_command(sub, **common)
     add_render_command(sub, **common)

@@ -51,8 +51,9 @@ def add_piv_command(sub: argparse._SubParsersAction, **common) -> None:
     )
     p.add_argument("--case", default=None, metavar="CASE.toml",
                    help="a synthetic case (or --volumes: stored volumes)")
-    p.add_argument("--method", choices=("smart", "mart", "lp", "l1"), default=None,
-                   help="reconstruction method (default: the case's)")
+    p.add_argument("--method", choices=("smart", "mart", "lp", "l1", "ipr"), default=None,
+                   help="reconstruction method (default: the case's); ipr reconstructs "
+                        "particles and correlates them drawn as volumes")
     p.add_argument("-o", "--out", required=True, metavar="OUT",
                    help="output folder (--case) or vector store VECTORS.zarr (--volumes)")
     p.add_argument("--overwrite", action="store_true",

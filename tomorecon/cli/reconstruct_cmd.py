@@ -275,7 +275,10 @@ def _run_case(args: argparse.Namespace) -> int:
                  + f", {info['n_cameras']} cameras, ppp {ppp}"),
         ("system", system),
         ("reduced system", f"{_count(info['m_red'])} x {_count(info['n_red'])} (zero "
-                           f"threshold {info['zero_threshold']:g} counts)"),
+                           f"threshold {info['zero_threshold']:g} counts)"
+         if info["path"] != "particles" else
+         f"none: IPR works on particles in the images ({rec.result.info['ipr']['n_particles']:,}"
+         f" particles; memory follows them, not the voxels)"),
     ]
     disparity = info.get("calibration_disparity_px")
     if disparity is not None:  # a rig other than the true one

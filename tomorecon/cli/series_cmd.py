@@ -134,6 +134,7 @@ def _settings(args: argparse.Namespace) -> dict:
     recon = {} if file is None else dict(file.reconstruction)
     run = {} if file is None else dict(file.run)
     s["method"] = args.method or recon.get("method", "smart")
+    _no_ipr(s["method"])
     s["options"] = {}
     sweeps = args.sweeps if args.sweeps is not None else recon.get("n_sweeps")
     if sweeps is not None:
@@ -258,6 +259,7 @@ def run_case_series(args: argparse.Namespace) -> int:
     base = PreprocessConfig(offset=float(case.imaging.background),
                             threshold=float(case.zero_threshold))
     method = args.method or rc.method
+    _no_ipr(method)
     options = {}
     if method in ("mart", "smart"):
         options = {"n_sweeps": int(args.sweeps if args.sweeps is not None else rc.n_sweeps),
@@ -388,3 +390,11 @@ def _print_table(info: dict, report, store, s: dict) -> None:
     if info["vti_written"]:
         rows.append(("vti", f"{info['vti_written']} file(s) in {s['vti']}"))
     print(format_table(rows))
+
+
+def _no_ipr(method: str) -> None:
+    """A series store holds voxel volumes: IPR, which reconstructs particles, is refused."""
+    if method == "ipr":
+        raise UsageError("argument --method: ipr reconstructs the particles of one case frame "
+                         "(reconstruct --case CASE.toml --method ipr); a series is "
+                         "reconstructed into its store with lp, l1, mart or smart")

@@ -63,7 +63,10 @@ class CaseReconstruction(CompactRepr):
 
     @property
     def path(self) -> str:
-        """``"reduced"`` (active set from the images) or ``"full"`` (whole weight matrix)."""
+        """``"reduced"`` (active set from the images), ``"full"`` (whole weight matrix) or
+        ``"particles"`` (IPR: no weights at all)."""
+        if self.result.method == "ipr":
+            return "particles"
         return "reduced" if self.active is not None else "full"
 
     @property
@@ -83,6 +86,9 @@ class CaseReconstruction(CompactRepr):
         """``(m, n)`` of the full system: its rows (pixels) and columns (voxels)."""
         if self.active is not None:
             return (self.active.n_rows_full, self.active.n_region)
+        if self.system is None:  # IPR: the pixels of the cameras and the voxels of the grid
+            exp = self.experiment
+            return (sum(cam.n_pixels for cam in exp.rig), exp.grid.n_voxels)
         return (self.system.n_rays, self.system.n_cells)
 
     def _repr_items(self) -> list[tuple[str, str]]:
@@ -139,7 +145,8 @@ class CaseReconstruction(CompactRepr):
             "grid_shape": list(exp.grid.shape), "voxel_size_mm": exp.grid.voxel_size,
             "path": self.path,
             "n_rays": mf, "n_cells": nf,
-            "nnz": self.system.nnz if self.active is None else None,
+            "nnz": self.system.nnz if self.active is None and self.system is not None
+            else None,
             "m_red": self.m_red, "n_red": self.n_red,
             "nnz_reduced": (self.projector.nnz if self.projector is not None else
                             None if self.result.reduced is None
@@ -255,7 +262,13 @@ def _reconstruct_case(case, method, frame, experiment, thresholds, system, proje
     g = exp.grid
     active = choice = None
     t = time.perf_counter()
-    if projector == "full":
+    if method == "ipr":  # particle space: no weights, no voxels until the particles are drawn
+        res, vol, particles = _reconstruct_ipr(case, exp, imgs, max_memory, opts)
+        timings["solve"] = time.perf_counter() - t
+        t = time.perf_counter()
+        q = reconstruction_quality(vol, exp.volumes[frame])
+        weight_seconds = 0.0
+    elif projector == "full":
         if system is None:
             system = weight_matrix(exp.rig, g, footprint=rc.footprint, max_memory=max_memory)
         timings["weights"] = time.perf_counter() - t
@@ -286,7 +299,10 @@ def _reconstruct_case(case, method, frame, experiment, thresholds, system, proje
     truth = exp.particles[frame]
     lit = truth.positions if case.illumination is None else \
         truth.positions[truth.intensities > 0]
-    pos, heights = particle_peaks(vol, g, len(lit), peak_threshold)
+    if method == "ipr":  # the particles themselves, not peaks of a volume drawn from them
+        pos, heights = particles.positions, particles.intensities
+    else:
+        pos, heights = particle_peaks(vol, g, len(lit), peak_threshold)
     match = match_particles(pos, lit,
                             match_radius_voxels * g.voxel_size, heights)
     timings["scoring"] = time.perf_counter() - t
@@ -347,6 +363,41 @@ def particle_peaks(volume: np.ndarray, grid, n_particles: int, fraction: float
     typical = float(np.median(np.partition(h, h.size - n)[h.size - n:]))
     keep = h > fraction * typical
     return pos[keep], h[keep]
+
+
+def _reconstruct_ipr(case, exp, imgs, max_memory, options):
+    """Iterative Particle Reconstruction of preprocessed images: result, volume, particles.
+
+    The particles (:func:`tomorecon.camera.ipr.ipr`) are drawn into the case's
+    grid as the true volume is, each a voxel-integrated Gaussian of the
+    particle image width at the volume, so that Q compares like with like.
+    """
+    from tomorecon.camera.ipr import ipr
+    from tomorecon.solvers.result import SolveResult, SolveStatus
+    from tomorecon.synthesis.case import true_volume, world_pixel_size
+
+    t0 = time.perf_counter()
+    # the particle image width: the rig's PSF where it has one (tomorecon.camera.estimate_psf),
+    # else the case's particle image diameter, d_tau = 4 sigma
+    psfs = getattr(exp.rig, "psfs", None)
+    sigma_px = [float(np.median(p.sigma_px)) if p is not None else case.imaging.diameter_px / 4
+                for p in psfs] if psfs else case.imaging.diameter_px / 4.0
+    parts = ipr(imgs, exp.rig, exp.grid, sigma_px=sigma_px, max_memory=max_memory, **options)
+    g = exp.grid
+    sigma_mm = float(np.mean(sigma_px)) * world_pixel_size(exp.rig, g.center)
+    check_memory(8.0 * g.n_voxels, f"drawing {parts.n_particles:,} IPR particles into "
+                                   f"{g.n_voxels:,} voxels", max_memory)
+    vol = true_volume(g, parts.positions, parts.intensities, sigma_mm,
+                      progress_name="IPR particles")
+    residual = float(np.sqrt(sum(float(np.sum(r * r)) for r in parts.residual_images)))
+    last = parts.history[-1] if parts.history else None
+    message = (f"{parts.n_particles:,} particles after {len(parts.history)} outer iterations"
+               + ("" if last is None else f" (last: {last.added} added, {last.removed} "
+                                          f"removed)"))
+    res = SolveResult(parts.intensities, SolveStatus.COMPLETED, message, "ipr",
+                      len(parts.history), residual, time.perf_counter() - t0,
+                      info={"ipr": parts.to_dict()})
+    return res, vol, parts
 
 
 def sparse_quality(x_red: np.ndarray, cols: np.ndarray, truth: np.ndarray) -> float:

@@ -113,17 +113,19 @@ def run_demo(progress: Callable[[str], None] | None = None, quick: bool = False)
     with progress_task(f"demo 1/6: synthesising the {case.name} case"):
         exp = run_case(case)
     res = DemoResult(case, exp)
-    say(f"[2/6] camera reconstruction: weight matrix, reduction, SMART, MART, l1 "
+    say(f"[2/6] camera reconstruction: weight matrix, reduction, SMART, MART, l1, and IPR "
         f"({exp.particles[0].n} particles)")
     system = None
     camera_methods = (("smart", {}), ("mart", {"n_sweeps": 10}),
-                      ("l1", {"max_iter": 100 if quick else 300}))
+                      ("l1", {"max_iter": 100 if quick else 300}), ("ipr", {}))
     with progress_task(f"demo 2/6: camera reconstruction, {exp.particles[0].n} particles",
                        len(camera_methods), "method") as step:
         for method, opts in camera_methods:
-            res.camera[method] = reconstruct_case(case, method, experiment=exp, system=system,
-                                                  thresholds=(method == "smart"), **opts)
-            system = res.camera[method].system
+            res.camera[method] = reconstruct_case(
+                case, method, experiment=exp, system=None if method == "ipr" else system,
+                thresholds=(method == "smart"), **opts)
+            if method != "ipr":  # IPR builds no weights
+                system = res.camera[method].system
             step.advance()
     res.camera_thresholds = res.camera["smart"].seeding
     d = 10 if quick else 20

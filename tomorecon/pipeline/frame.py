@@ -130,6 +130,10 @@ def reconstruct_images(images, rig: CameraRig, grid: VoxelGrid, *, method: str =
     """
     if method not in METHODS:
         raise TomoreconError(f"method must be one of {', '.join(METHODS)}, got {method!r}")
+    if method == "ipr":
+        raise TomoreconError("method 'ipr' reconstructs the particles of a synthetic case "
+                             "(reconstruct --case); recorded series are reconstructed with "
+                             "lp, l1, mart or smart")
     if projector not in ("auto", "stored", "onthefly"):
         raise TomoreconError(f"projector must be one of auto, stored, onthefly, got "
                              f"{projector!r}")

@@ -203,6 +203,14 @@ def write_report(result, out_dir: str | Path, figures: dict[str, tuple[str, Path
     para(f"{Q_DEFINITION}. Ghosts are peaks above a fifth of a typical particle's peak with "
          f"no particle within 2 voxels; missed particles have no such peak.")
     figure("scene_volume")
+    if "ipr" in result.camera:
+        ip = result.camera["ipr"].to_dict()
+        para(f"Iterative Particle Reconstruction (IPR; Wieneke 2013) works on the particles "
+             f"themselves: 2D peaks of the residual images are triangulated into candidates, "
+             f"each is shaken to the position and intensity that best explain the images, and "
+             f"the weak ones (ghosts) are removed, over {ip['n_iter']} outer iterations; no "
+             f"weight matrix and no voxels until its particles are drawn for Q.")
+        figure("scene_ipr")
     depth = smart.depth()
     sn = depth["snr"]
     if sn["n_outside"]:
@@ -311,6 +319,16 @@ def make_figures(result, out: Path, say: Callable[[str], None] = print) -> dict:
         figs["scene_particles"] = ("The volume and its particles: true, found by SMART "
                                    "(matched), ghosts (red) and missed (orange)",
                                    figdir / "scene_particles.png")
+        if "ipr" in result.camera:  # the particles IPR reconstructs, against the truth
+            ip = result.camera["ipr"]
+            mi = ip.match
+            scene.render_particles(
+                truth, detected=ip.detected[mi.detected_matched], ghosts=mi.ghost_positions,
+                missed=truth[~mi.true_matched], path=figdir / "scene_ipr.png",
+                region=exp.grid.region_mesh(), window_size=(900, 650), title="IPR vs truth")
+            figs["scene_ipr"] = ("The particles of Iterative Particle Reconstruction against "
+                                 "the truth: found (matched), ghosts (red) and missed (orange)",
+                                 figdir / "scene_ipr.png")
         # two views side by side: the whole rig, and a zoom on the volume and its particles
         scene.render_particles(truth, path=figdir / "scene_rig.png", rig=exp.rig,
                                region=exp.grid.region_mesh(), window_size=(1300, 600),
@@ -327,7 +345,8 @@ def make_figures(result, out: Path, say: Callable[[str], None] = print) -> dict:
     except Exception as exc:  # a machine without an OpenGL fallback: report, don't fail
         say(f"note: 3D scenes skipped ({type(exc).__name__}: {exc})")
         kept = {p for _, p in figs.values()}
-        for name in ("scene_particles.png", "scene_rig.png", "scene_volume.png"):
+        for name in ("scene_particles.png", "scene_ipr.png", "scene_rig.png",
+                     "scene_volume.png"):
             if figdir / name not in kept:  # a scene that failed half-way
                 (figdir / name).unlink(missing_ok=True)
     smart = result.camera["smart"]
