@@ -67,13 +67,44 @@ def test_reconstruct_case_with_ipr(capsys):
     assert pf["n_matched"] >= 0.9 * pf["n_true"] and info["quality"] > 0.9
 
 
-def test_recorded_series_refuse_ipr_in_one_line(sparse_recording, tmp_path, capsys):
+def _series_args(d, rig, out):
+    return ["reconstruct", "--rig", str(rig), "--images",
+            str(d / "run" / "{camera}" / "B{frame:05d}.tif"), "--volume",
+            "-7 7 -7 7 -1.75 1.75 mm", "--voxel", "0.1mm", "--offset", "50", "--threshold",
+            "10", "--method", "ipr", "--workers", "0", "-o", str(out)]
+
+
+def test_a_recorded_series_by_ipr_needs_the_rig_psf(sparse_recording, tmp_path, capsys):
     d, _ = sparse_recording
-    rc = main(["reconstruct", "--rig", str(d / "rig.toml"), "--images",
-               str(d / "run" / "{camera}" / "B{frame:05d}.tif"), "--volume",
-               "-7 7 -7 7 -1.75 1.75 mm", "--voxel", "0.1mm", "--method", "ipr",
-               "--workers", "0", "-o", str(tmp_path / "v.zarr")])
+    rc = main(_series_args(d, d / "rig.toml", tmp_path / "v.zarr"))
     assert rc == 2
     err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and "ipr" in err[0]
-    assert not (tmp_path / "v.zarr").exists()
+    assert len(err) == 1 and "--method" in err[0] and "tomorecon psf" in err[0]
+    assert not (tmp_path / "v.zarr").exists()  # refused before anything was made
+
+
+def test_a_recorded_series_by_ipr_with_the_measured_psf(sparse_recording, tmp_path, capsys):
+    from tomorecon.io.volume_store import VolumeStore
+
+    d, case = sparse_recording
+    rig = tmp_path / "rig_psf.toml"
+    assert main(["psf", "--rig", str(d / "rig.toml"), "--images",
+                 str(d / "run" / "{camera}" / "B{frame:05d}.tif"), "-o", str(rig)]) == 0
+    out = tmp_path / "v.zarr"
+    assert main(_series_args(d, rig, out)) == 0
+    capsys.readouterr()
+    store = VolumeStore.open(out)
+    assert store.done_frames() == {0, 1}
+    n_true = round(case.seeding.ppp * 160 * 160)
+    for f in (0, 1):
+        vol = store.read_frame(f)
+        assert vol.shape == (140, 140, 35) and float(vol.max()) > 0
+    import json
+
+    records = [json.loads(p.read_text()) for p in sorted((out / ".tomorecon" / "frames")
+                                                           .glob("*.json"))]
+    assert len(records) == 2
+    for r in records:
+        assert r["method"] == "ipr"
+        # the particles it found: the seeded count, within 10 %
+        assert abs(r["n_particles"] - n_true) <= 0.1 * n_true

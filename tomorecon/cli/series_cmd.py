@@ -134,7 +134,6 @@ def _settings(args: argparse.Namespace) -> dict:
     recon = {} if file is None else dict(file.reconstruction)
     run = {} if file is None else dict(file.run)
     s["method"] = args.method or recon.get("method", "smart")
-    _no_ipr(s["method"])
     s["options"] = {}
     sweeps = args.sweeps if args.sweeps is not None else recon.get("n_sweeps")
     if sweeps is not None:
@@ -213,10 +212,15 @@ def run_series(args: argparse.Namespace) -> int:
     """``reconstruct --images`` / ``--config``: the whole run."""
     from tomorecon.geometry.volume import VoxelGrid
     from tomorecon.io.frame_files import ImageSeries
+    from tomorecon.pipeline.frame import rig_sigmas
     from tomorecon.pipeline.series import series_frames
 
     s = _settings(args)
     rig = load_rig_option(str(s["rig"]))
+    if s["method"] == "ipr" and rig_sigmas(rig) is None:  # before anything is read or made
+        raise UsageError("argument --method: ipr draws particles with each camera's particle "
+                         "image width, which this rig lacks: measure it with tomorecon psf "
+                         "--rig RIG --images PATTERN -o RIG_PSF.toml and pass that rig")
     try:
         source = ImageSeries(s["images"]).match_rig(rig)
     except TomoreconError as exc:
@@ -258,9 +262,12 @@ def run_case_series(args: argparse.Namespace) -> int:
     rc = case.reconstruction
     base = PreprocessConfig(offset=float(case.imaging.background),
                             threshold=float(case.zero_threshold))
+    from tomorecon.pipeline.frame import rig_sigmas
+
     method = args.method or rc.method
-    _no_ipr(method)
     options = {}
+    if method == "ipr" and rig_sigmas(rig) is None:  # the case's particle image width
+        options = {"sigma_px": case.imaging.diameter_px / 4.0}
     if method in ("mart", "smart"):
         options = {"n_sweeps": int(args.sweeps if args.sweeps is not None else rc.n_sweeps),
                    "relaxation": float(rc.relaxation)}
@@ -390,11 +397,3 @@ def _print_table(info: dict, report, store, s: dict) -> None:
     if info["vti_written"]:
         rows.append(("vti", f"{info['vti_written']} file(s) in {s['vti']}"))
     print(format_table(rows))
-
-
-def _no_ipr(method: str) -> None:
-    """A series store holds voxel volumes: IPR, which reconstructs particles, is refused."""
-    if method == "ipr":
-        raise UsageError("argument --method: ipr reconstructs the particles of one case frame "
-                         "(reconstruct --case CASE.toml --method ipr); a series is "
-                         "reconstructed into its store with lp, l1, mart or smart")

@@ -368,36 +368,15 @@ def particle_peaks(volume: np.ndarray, grid, n_particles: int, fraction: float
 def _reconstruct_ipr(case, exp, imgs, max_memory, options):
     """Iterative Particle Reconstruction of preprocessed images: result, volume, particles.
 
-    The particles (:func:`tomorecon.camera.ipr.ipr`) are drawn into the case's
-    grid as the true volume is, each a voxel-integrated Gaussian of the
-    particle image width at the volume, so that Q compares like with like.
+    :func:`tomorecon.pipeline.frame.ipr_frame` with the particle image width of
+    the rig's PSFs where it has them, else the case's ``d_tau = 4 sigma``.
     """
-    from tomorecon.camera.ipr import ipr
-    from tomorecon.solvers.result import SolveResult, SolveStatus
-    from tomorecon.synthesis.case import true_volume, world_pixel_size
+    from tomorecon.pipeline.frame import ipr_frame, rig_sigmas
 
-    t0 = time.perf_counter()
-    # the particle image width: the rig's PSF where it has one (tomorecon.camera.estimate_psf),
-    # else the case's particle image diameter, d_tau = 4 sigma
-    psfs = getattr(exp.rig, "psfs", None)
-    sigma_px = [float(np.median(p.sigma_px)) if p is not None else case.imaging.diameter_px / 4
-                for p in psfs] if psfs else case.imaging.diameter_px / 4.0
-    parts = ipr(imgs, exp.rig, exp.grid, sigma_px=sigma_px, max_memory=max_memory, **options)
-    g = exp.grid
-    sigma_mm = float(np.mean(sigma_px)) * world_pixel_size(exp.rig, g.center)
-    check_memory(8.0 * g.n_voxels, f"drawing {parts.n_particles:,} IPR particles into "
-                                   f"{g.n_voxels:,} voxels", max_memory)
-    vol = true_volume(g, parts.positions, parts.intensities, sigma_mm,
-                      progress_name="IPR particles")
-    residual = float(np.sqrt(sum(float(np.sum(r * r)) for r in parts.residual_images)))
-    last = parts.history[-1] if parts.history else None
-    message = (f"{parts.n_particles:,} particles after {len(parts.history)} outer iterations"
-               + ("" if last is None else f" (last: {last.added} added, {last.removed} "
-                                          f"removed)"))
-    res = SolveResult(parts.intensities, SolveStatus.COMPLETED, message, "ipr",
-                      len(parts.history), residual, time.perf_counter() - t0,
-                      info={"ipr": parts.to_dict()})
-    return res, vol, parts
+    sigma = rig_sigmas(exp.rig) or case.imaging.diameter_px / 4.0
+    rec = ipr_frame(imgs, exp.rig, exp.grid, sigma_px=sigma, max_memory=max_memory,
+                    **options)
+    return rec.result, rec.volume, rec.particles
 
 
 def sparse_quality(x_red: np.ndarray, cols: np.ndarray, truth: np.ndarray) -> float:

@@ -23,6 +23,7 @@ from tomorecon.camera.rig import CameraRig
 from tomorecon.core import progress
 from tomorecon.core.display import CompactRepr, shape_text, short_value
 from tomorecon.core.errors import TomoreconError
+from tomorecon.core.memory import check_memory
 from tomorecon.geometry.volume import VoxelGrid
 from tomorecon.projection.active import ActiveSet, find_active_set
 from tomorecon.projection.footprints import ProjectorChoice, reduced_projector
@@ -57,26 +58,33 @@ class FrameReconstruction(CompactRepr):
 
     volume: np.ndarray
     result: SolveResult
-    active: ActiveSet
-    projector: ProjectorChoice
+    active: ActiveSet | None
+    projector: ProjectorChoice | None
     system: object
     zero_threshold: float
     timings: dict
+    particles: object = None  # IPRResult, for method "ipr" (no active set, no weights)
 
     @property
     def seconds(self) -> float:
         return float(sum(self.timings.values()))
 
     def _repr_items(self) -> list[tuple[str, str]]:
+        size = (f"{self.particles.n_particles:,} particles" if self.active is None
+                else f"{self.active.m_red:,}x{self.active.n_red:,}")
         return [("volume", shape_text(self.volume.shape)),
                 ("method", short_value(self.result.method)),
                 ("status", short_value(self.result.status)),
-                ("reduced", f"{self.active.m_red:,}x{self.active.n_red:,}"),
+                ("reduced" if self.active is not None else "found", size),
                 ("seconds", short_value(self.seconds))]
 
     def to_dict(self) -> dict:
         """What a store records of the frame (JSON-ready)."""
         res = self.result
+        if self.active is None:  # IPR: particles, no reduced system
+            return {"method": res.method, "status": res.status.value, "message": res.message,
+                    "n_iter": res.n_iter, "n_particles": int(self.particles.n_particles),
+                    "zero_threshold": self.zero_threshold, "timings": dict(self.timings)}
         return {"method": res.method, "status": res.status.value, "message": res.message,
                 "n_iter": res.n_iter, "m_red": int(self.active.m_red),
                 "n_red": int(self.active.n_red), "n_rows_full": int(self.active.n_rows_full),
@@ -131,9 +139,8 @@ def reconstruct_images(images, rig: CameraRig, grid: VoxelGrid, *, method: str =
     if method not in METHODS:
         raise TomoreconError(f"method must be one of {', '.join(METHODS)}, got {method!r}")
     if method == "ipr":
-        raise TomoreconError("method 'ipr' reconstructs the particles of a synthetic case "
-                             "(reconstruct --case); recorded series are reconstructed with "
-                             "lp, l1, mart or smart")
+        return ipr_frame(images, rig, grid, zero_threshold=zero_threshold,
+                         max_memory=max_memory, **options)
     if projector not in ("auto", "stored", "onthefly"):
         raise TomoreconError(f"projector must be one of auto, stored, onthefly, got "
                              f"{projector!r}")
@@ -162,3 +169,56 @@ def reconstruct_images(images, rig: CameraRig, grid: VoxelGrid, *, method: str =
     vol = system.volume(res.x)
     timings["volume"] = time.perf_counter() - t
     return FrameReconstruction(vol, res, active, choice, system, float(zero_threshold), timings)
+
+
+def rig_sigmas(rig: CameraRig) -> list[float] | None:
+    """Each camera's particle image width (px) from the rig's PSFs, or None without them."""
+    psfs = getattr(rig, "psfs", None)
+    if not psfs or any(p is None for p in psfs):
+        return None
+    return [float(np.median(p.sigma_px)) for p in psfs]
+
+
+def ipr_frame(images, rig: CameraRig, grid: VoxelGrid, *, sigma_px=None,
+              zero_threshold: float = 0.0, max_memory: int | None = None,
+              **options) -> FrameReconstruction:
+    """One frame by Iterative Particle Reconstruction, its particles drawn into ``grid``.
+
+    The particles (:func:`tomorecon.camera.ipr.ipr`) are drawn as voxel-integrated
+    Gaussians of the particle image width at the volume (as the synthetic true
+    volumes are), so that a volume store, Q and the PIV take them like any
+    reconstruction. ``sigma_px`` is the particle image width, px (one, or one per
+    camera); by default the rig's PSFs (``tomorecon psf``).
+
+    Raises
+    ------
+    TomoreconError
+        Naming ``sigma_px`` when neither it nor the rig's PSFs give the width.
+    """
+    from tomorecon.camera.ipr import ipr
+    from tomorecon.solvers.result import SolveStatus
+    from tomorecon.synthesis.case import true_volume, world_pixel_size
+
+    if sigma_px is None:
+        sigma_px = rig_sigmas(rig)
+        if sigma_px is None:
+            raise TomoreconError("sigma_px: IPR needs each camera's particle image width: a "
+                                 "rig with PSFs (tomorecon psf) or sigma_px")
+    t0 = time.perf_counter()
+    parts = ipr(list(images), rig, grid, sigma_px=sigma_px, max_memory=max_memory, **options)
+    t1 = time.perf_counter()
+    check_memory(8.0 * grid.n_voxels, f"drawing {parts.n_particles:,} IPR particles into "
+                                      f"{grid.n_voxels:,} voxels", max_memory)
+    sigma_mm = float(np.mean(sigma_px)) * world_pixel_size(rig, grid.center)
+    vol = true_volume(grid, parts.positions, parts.intensities, sigma_mm,
+                      progress_name="IPR particles")
+    residual = float(np.sqrt(sum(float(np.sum(r * r)) for r in parts.residual_images)))
+    last = parts.history[-1] if parts.history else None
+    message = (f"{parts.n_particles:,} particles after {len(parts.history)} outer iterations"
+               + ("" if last is None else f" (last: {last.added} added, {last.removed} "
+                                          f"removed)"))
+    res = SolveResult(parts.intensities, SolveStatus.COMPLETED, message, "ipr",
+                      len(parts.history), residual, t1 - t0, info={"ipr": parts.to_dict()})
+    timings = {"solve": t1 - t0, "volume": time.perf_counter() - t1}
+    return FrameReconstruction(vol, res, None, None, None, float(zero_threshold), timings,
+                               parts)
