@@ -70,7 +70,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from tomorecon.camera.psf import render_spots
-from tomorecon.camera.selfcal import detect_particles, triangulate_particles
+from tomorecon.camera.selfcal import _bounds, detect_particles, triangulate_particles
 from tomorecon.core.checks import check_float, check_int
 from tomorecon.core.display import CompactRepr
 from tomorecon.core.errors import TomoreconError
@@ -118,16 +118,8 @@ def _peak_fraction(sigma: float) -> float:
 
 
 def _volume_bounds(bounds: object) -> tuple[np.ndarray, np.ndarray]:
-    """``(lo, hi)`` mm from a voxel grid (anything with ``bounds``) or a pair of corners."""
-    b = getattr(bounds, "bounds", bounds)
-    try:
-        lo, hi = (np.asarray(v, dtype=np.float64).reshape(3) for v in b)
-    except (TypeError, ValueError):
-        raise TomoreconError(f"bounds must be a voxel grid or (lo, hi), two corners of 3 "
-                             f"numbers (mm), got {bounds!r}") from None
-    if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi)) and np.all(hi > lo)):
-        raise TomoreconError(f"bounds: hi must exceed lo on every axis, got {lo}, {hi}")
-    return lo, hi
+    """``(lo, hi)`` mm from a voxel grid or a pair of corners (errors name ``bounds``)."""
+    return _bounds(bounds, "bounds")
 
 
 def _cameras(rig: object) -> list:

@@ -86,16 +86,20 @@ __all__ = [
 # --- bounds ------------------------------------------------------------------------------
 
 
-def _bounds(grid_or_bounds: object) -> tuple[np.ndarray, np.ndarray]:
-    """``(lo, hi)`` mm from a voxel grid (anything with ``bounds``) or a pair of corners."""
+def _bounds(grid_or_bounds: object, name: str = "grid_or_bounds"
+            ) -> tuple[np.ndarray, np.ndarray]:
+    """``(lo, hi)`` mm from a voxel grid (anything with ``bounds``) or a pair of corners.
+
+    ``name`` is the parameter the caller took them as, for its errors.
+    """
     b = getattr(grid_or_bounds, "bounds", grid_or_bounds)
     try:
         lo, hi = (np.asarray(v, dtype=np.float64).reshape(3) for v in b)
     except (TypeError, ValueError):
-        raise TomoreconError(f"grid_or_bounds must be a voxel grid or (lo, hi), two corners "
+        raise TomoreconError(f"{name} must be a voxel grid or (lo, hi), two corners "
                              f"of 3 numbers (mm), got {grid_or_bounds!r}") from None
     if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi)) and np.all(hi > lo)):
-        raise TomoreconError(f"grid_or_bounds: hi must exceed lo on every axis, got {lo}, {hi}")
+        raise TomoreconError(f"{name}: hi must exceed lo on every axis, got {lo}, {hi}")
     return lo, hi
 
 
