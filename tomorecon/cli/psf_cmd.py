@@ -102,7 +102,10 @@ def run_psf(args: argparse.Namespace) -> int:
                      "x".join(map(str, psf.sigma_px.shape)),
                      str(int(sum(map(int, list(_flat(n)))))) if n is not None else "—",
                      "; ".join(psf.notes) or ""])
-    save_rig(rig.with_psfs(psfs), out)
+    from tomorecon.io.writers import atomic_path
+
+    with atomic_path(out) as tmp:  # never a half-written rig
+        save_rig(rig.with_psfs(psfs), tmp)
     if args.json:
         print(dump_json({"rig": str(out), "frames": frames,
                          "cameras": {n: p.to_dict() for n, p in
