@@ -44,7 +44,9 @@ def test_benchmark4_bounds_of_issue_17():
     assert found >= 0.95, msg
     assert ghosts <= 0.05, msg
     assert err < 0.2, msg
-    assert len(res.history) == 8 and res.history[-1].n_particles == res.n_particles
+    # it stopped once an iteration at the largest error changed (almost) nothing
+    assert len(res.history) < 16 and res.history[-1].n_particles == res.n_particles
+    assert res.history[-1].epsilon_px == 1.5
     d = res.to_dict()
     assert d["n_particles"] == res.n_particles
     assert not any(isinstance(v, np.ndarray) for v in d.values())
@@ -63,6 +65,24 @@ def test_noise_free_tiny_case_finds_every_particle(tiny):
     # residual images close to zero: the images are explained
     peak = np.max([im.max() for im in imgs])
     assert max(np.abs(r).max() for r in res.residual_images) < 0.05 * peak
+
+
+def test_a_short_schedule_goes_on_and_a_quiet_iteration_stops_the_run(tiny):
+    case, exp = tiny
+    imgs = [r.signal for r in exp.images[0]]
+    sigma = case.imaging.diameter_px / 4.0
+    every = ipr(imgs, exp.rig, exp.grid, sigma_px=sigma, n_outer=6, epsilon_px=(0.5, 0.8),
+                converged=0.0)
+    assert [h.epsilon_px for h in every.history] == [0.5, 0.8, 0.8, 0.8, 0.8, 0.8]
+    early = ipr(imgs, exp.rig, exp.grid, sigma_px=sigma, n_outer=6, epsilon_px=(0.5, 0.8))
+    # noise-free: every particle is in after the first iterations, and the run stops at
+    # the first iteration at 0.8 px that adds and removes nothing
+    assert len(early.history) < 6
+    quiet = early.history[-1]
+    assert quiet.epsilon_px == 0.8 and quiet.added == 0 and quiet.removed == 0
+    # the iterations it ran are the same as those of the full run
+    assert [h.to_dict() for h in early.history] == [h.to_dict() for h in
+                                                    every.history[:len(early.history)]]
 
 
 def _brute_cost(cams, imgs, X, inten, sigma):
@@ -133,7 +153,7 @@ def test_errors_name_their_parameter(tiny):
     with pytest.raises(TomoreconError, match="sigma_px"):
         ipr(imgs, exp.rig, exp.grid, sigma_px=[0.75, 0.75])
     with pytest.raises(TomoreconError, match="epsilon_px"):
-        ipr(imgs, exp.rig, exp.grid, sigma_px=0.75, n_outer=3, epsilon_px=(0.5, 1.0))
+        ipr(imgs, exp.rig, exp.grid, sigma_px=0.75, n_outer=1, epsilon_px=(0.5, 1.0))
     with pytest.raises(TomoreconError, match="epsilon_px"):
         ipr(imgs, exp.rig, exp.grid, sigma_px=0.75, n_outer=2, epsilon_px=(1.0, 0.5))
     with pytest.raises(TomoreconError, match="epsilon_px"):

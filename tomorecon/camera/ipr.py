@@ -157,13 +157,15 @@ def _sigmas(sigma_px: object, n_cam: int) -> list[float]:
 
 
 def _schedule(epsilon_px: object, n_outer: int) -> list[float]:
+    """One allowed error per outer iteration; a shorter schedule goes on at its last value."""
     if np.ndim(epsilon_px) == 0:
         values = [epsilon_px] * n_outer
     else:
         values = list(np.asarray(epsilon_px, dtype=object).reshape(-1))
-        if len(values) != n_outer:
-            raise TomoreconError(f"epsilon_px must be one value or one per outer iteration "
-                                 f"(n_outer={n_outer}), got {len(values)}")
+        if not values or len(values) > n_outer:
+            raise TomoreconError(f"epsilon_px must be one value or at most one per outer "
+                                 f"iteration (n_outer={n_outer}), got {len(values)}")
+        values += [values[-1]] * (n_outer - len(values))
     eps = [check_float("epsilon_px", v, minimum=0.0, strict=True) for v in values]
     if any(b < a for a, b in itertools.pairwise(eps)):
         raise TomoreconError(f"epsilon_px must not decrease from one outer iteration to the "
@@ -504,8 +506,9 @@ def _close_in_all(cams: list, A: np.ndarray, B: np.ndarray, radius_mm: float,
 
 
 def ipr(images: Sequence[np.ndarray], rig, bounds: object, *,
-        sigma_px: float | Sequence[float], n_outer: int = 8,
-        epsilon_px: float | Sequence[float] = (0.5, 0.7, 0.9, 1.0, 1.2, 1.2, 1.5, 1.5),
+        sigma_px: float | Sequence[float], n_outer: int = 16,
+        epsilon_px: float | Sequence[float] = (0.5, 0.7, 0.9, 1.0, 1.2, 1.2, 1.5),
+        converged: float = 0.002,
         n_shake: int = 6,
         shake_step: float | None = None, shake_shrink: float = 0.75, n_batches: int = 4,
         min_intensity: float = 0.15, threshold: float | Sequence[float] | None = None,
@@ -531,13 +534,19 @@ def ipr(images: Sequence[np.ndarray], rig, bounds: object, *,
     sigma_px : float or sequence of float
         Particle image standard deviation, px (``d_tau / 4``), one or one per camera.
     n_outer : int
-        Outer iterations, >= 1. Default 8: on benchmark4 (0.05 ppp) 4 outer
-        iterations find 90 % of the particles at 0.36 voxel RMS error, 8 find
-        97 % at 0.19 voxel (each later iteration takes the particles whose
-        images overlapped others, once their neighbours are subtracted).
+        Most outer iterations, >= 1. Default 16: on benchmark4 at 0.05 ppp 4
+        outer iterations find 90 % of the particles at 0.36 voxel RMS error and
+        8 find 97 % at 0.19 voxel; at 0.1 ppp 8 find 82 % at 0.58 voxel and 16
+        find 87 % at 0.40 (each later iteration takes the particles whose images
+        overlapped others, once their neighbours are subtracted).
     epsilon_px : float or sequence of float
-        Allowed triangulation error, px: one value, or one per outer iteration
-        (not decreasing). Default 0.5, 0.7, 0.9, 1.0, 1.2, 1.2, 1.5, 1.5 px.
+        Allowed triangulation error, px: one value, or a schedule of at most
+        ``n_outer`` (not decreasing) that goes on at its last value. Default
+        0.5, 0.7, 0.9, 1.0, 1.2, 1.2, then 1.5 px.
+    converged : float
+        Stop early once an iteration at the schedule's last error adds and
+        removes at most this fraction of the particles (and at most one when
+        that is less); 0 runs every outer iteration.
     n_shake : int
         Shakes per outer iteration, >= 0.
     shake_step : float, optional
@@ -581,6 +590,7 @@ def ipr(images: Sequence[np.ndarray], rig, bounds: object, *,
     lo, hi = _volume_bounds(bounds)
     n_outer = check_int("n_outer", n_outer, minimum=1)
     eps = _schedule(epsilon_px, n_outer)
+    converged = check_float("converged", converged, minimum=0.0, maximum=1.0)
     n_shake = check_int("n_shake", n_shake, minimum=0)
     shrink = check_float("shake_shrink", shake_shrink, minimum=0.0, strict=True, maximum=1.0)
     n_batches = check_int("n_batches", n_batches, minimum=1)
@@ -666,6 +676,13 @@ def ipr(images: Sequence[np.ndarray], rig, bounds: object, *,
                 residual_norm=float(np.sqrt(np.mean(np.concatenate(
                     [r.ravel() ** 2 for r in R]))))))
             progress.advance()
+            # at the largest allowed error, an iteration that changes (almost) nothing
+            # leaves the next one the same residual: stop
+            if (converged > 0 and eps[it] == eps[-1] and not last
+                    and max(new.size, n_before - X.shape[0])
+                    <= max(1.0, converged * X.shape[0])):
+                progress.set(n_outer, n_outer)
+                break
     res_pp = _residual_per_particle(model, R, X, inten, peak)
     return IPRResult(positions=X, intensities=inten, residual_per_particle=res_pp,
                      residual_images=R, history=tuple(history),
