@@ -11,7 +11,7 @@ import pytest
 README = Path(__file__).resolve().parents[1] / "README.md"
 #: Words in code font in the table that are not importable names: solve's methods,
 #: and the method ``lift`` of a reduced system.
-NOT_NAMES = {"lp", "l1", "mart", "smart", "lift"}
+NOT_NAMES = {"lp", "l1", "mart", "smart", "ipr", "lift"}
 
 
 def _table_rows() -> list[tuple[list[str], list[str]]]:

@@ -1,10 +1,11 @@
 """Every file format: saved geometries, rigs, TOML case files, calibration targets and their
 images, recorded image series and recordings, run files, VTK, volumes, Zarr volume and vector
-stores, the phase store, writers."""
+stores, the phase and ladder stores, writers."""
 
 from tomorecon.io.cases import load_case, parse_case
 from tomorecon.io.frame_files import ImageSeries
 from tomorecon.io.geometry_files import load_geometry, metadata_path, save_geometry
+from tomorecon.io.ladder_store import LadderStore
 from tomorecon.io.phase_store import PhaseStore
 from tomorecon.io.recording_files import read_recording, write_recording
 from tomorecon.io.rig_files import load_rig, save_rig
@@ -15,6 +16,7 @@ from tomorecon.io.volume_store import VolumeStore, read_vector_store, write_vect
 
 __all__ = [
     "ImageSeries",
+    "LadderStore",
     "PhaseStore",
     "VolumeStore",
     "load_case",
