@@ -285,3 +285,24 @@ def test_cli_phase_failures_exit_3_and_the_same_command_retries_them(tmp_path, c
         out, err = capsys.readouterr()
     assert code == 0 and err == ""
     assert out.startswith("done: 4/4 instances") and "2 already stored, 2 computed" in out
+
+
+@pytest.mark.parametrize("perturbed", [False, True])
+def test_the_box_verdict_of_a_sweep_is_the_box_certificate(perturbed):
+    """unique_box skips its LP where the orthant certificate already proved uniqueness;
+    against the box certificate computed for every instance."""
+    from tomorecon.pipeline.lattice import make_lattice_instance
+    from tomorecon.pipeline.phase import InstanceTask, _geometry, run_instance
+    from tomorecon.solvers.certificate import certify_unique
+
+    spec = PhaseSpec("cube4", (8,), (1.0, 3.0, 4.5, 6.0), 3, perturbed=perturbed, seed=5)
+    geom = _geometry("cube4", 8, None, perturbed, 5)
+    seen = set()
+    for key in spec.instances():
+        row = run_instance(InstanceTask(spec, *key))
+        inst = make_lattice_instance(geom, row["k"], np.random.default_rng(
+            np.random.SeedSequence(spec.seed, spawn_key=key)))
+        box = certify_unique(geom, inst.b, inst.x, box=True)
+        assert row["unique_box"] == int(box.unique)
+        seen.add((row["unique"], row["unique_box"]))
+    assert (1, 1) in seen and any(u == 0 for u, _ in seen)  # both branches ran

@@ -288,7 +288,11 @@ def run_instance(task: InstanceTask) -> dict:
     row["full_rank"] = int(_full_columnnumerical_rank(red)) if spec.rank else None
     v = certify_unique(geom, inst.b, inst.x)
     row["unique"] = None if v.unique is None else int(v.unique)
-    if spec.box:
+    if spec.box and row["unique"] == 1:
+        # [0, 1]^n lies in the orthant and holds x (binary): unique there, unique here,
+        # and the second LP is saved (half of the instances below a transition)
+        row["unique_box"] = 1
+    elif spec.box:
         vb = certify_unique(geom, inst.b, inst.x, box=True)
         row["unique_box"] = None if vb.unique is None else int(vb.unique)
     else:
