@@ -31,8 +31,8 @@ FORBIDDEN = {
 
 #: Where each heavy dependency may be imported (module paths under tomorecon/).
 HEAVY = {
-    "matplotlib": {"viz/figures.py", "viz/calibration_figures.py", "viz/selfcal_figures.py",
-                   "viz/piv_figures.py", "viz/advice_figures.py"},
+    "matplotlib": {"viz/figures.py", "viz/paper_figures.py", "viz/calibration_figures.py",
+                   "viz/selfcal_figures.py", "viz/piv_figures.py", "viz/advice_figures.py"},
     "pyvista": {"viz/scene.py", "io/vtk.py"},
     "vtkmodules": {"io/vtk.py"},
     "vtk": {"io/vtk.py"},

@@ -126,6 +126,12 @@ CASES = [
     (["phase-plot", "missing.sqlite", "-o", "x.png"], "missing.sqlite"),
     (["phase-plot", "{text}", "-o", "x.png"], "notes.sqlite"),
     (["phase-plot", "{dir}", "-o", "x.png"], "directory"),
+    # reproduce
+    (["reproduce", "fig7"], "fig7"),
+    (["reproduce", "fig4", "--workers", "0"], "--workers"),
+    (["reproduce", "fig4", "--redraw", "-o", "{dir}"], "no summary"),
+    (["reproduce", "fig4", "--redraw", "--quick", "-o", "{dir}"], "--redraw"),
+    (["reproduce", "fig4", "-o", "{text}"], "not a folder"),
     # compare
     (["compare", "cube4", "--d", "6", "--particles", "5,,6", "--trials", "1"], "--particles"),
     (["compare", "cube4", "--d", "6", "--particles", "5", "--trials", "0"], "trials"),

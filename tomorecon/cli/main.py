@@ -29,6 +29,7 @@ from tomorecon.cli.psf_cmd import add_psf_command
 from tomorecon.cli.reconstruct_cmd import add_reconstruct_command
 from tomorecon.cli.recording_cmd import add_synth_recording_command
 from tomorecon.cli.render_cmd import add_render_command
+from tomorecon.cli.reproduce_cmd import add_reproduce_command
 from tomorecon.cli.selfcal_cmd import add_selfcal_command
 from tomorecon.cli.synth_cmd import add_synth_command
 from tomorecon.cli.target_cmd import add_synth_target_command
@@ -69,6 +70,7 @@ def build_parser(width: int | None = None) -> argparse.ArgumentParser:
     add_demo_command(sub, **common)
     add_render_command(sub, **common)
     add_piv_command(sub, **common)
+    add_reproduce_command(sub, **common)
     return parser
 
 
