@@ -55,20 +55,22 @@ FULL_SCALE = {
              "point; right panel d = 51 to 551 step 50, from the formulas"),
     "fig8": ("square, 6 cameras: d not stated (the critical curves use d = 50 to 1050), "
              "rho = k/d in (0, 4) step 0.01, 50 trials",
-             "d = 20 to 100 step 20, rho = 0.25 to 3.0 step 0.25, 12 trials per point (4x "
+             "d = 20 to 100 step 20, rho = 0.25 to 3.0 step 0.25, 10 trials per point (5x "
              "fewer; an instance beyond the transition takes seconds at d = 100)"),
     "fig9": ("cube, 4 cameras, d = 30 and 40: 500 trials for the full-rank curve, trials "
              "of the uniqueness curves not stated",
              "d = 30: k = 225 to 2475 in steps of 225, 20 trials, and 100 trials at the 4 "
-             "points per matrix nearest the transitions; d = 40: k = 400 to 4000 in steps of "
-             "400, 10 trials, and 30 trials at 2 points per matrix near the uniqueness "
-             "transition (the 100 trials of d = 30 would take 5 hours here)"),
+             "points per matrix nearest the transitions; d = 40: k = 800, 1600, 2000, 2400, "
+             "2800, 3200, 8 trials, and 24 trials at 2 points per matrix near the uniqueness "
+             "transition (100 trials there would take about 5 hours here: an instance beyond "
+             "the perturbed transition takes 10 to 30 s)"),
     "fig10": ("cube, 4 cameras: d = 25 to 55, rho = k/d^2 in (0, 4) step 0.01, 50 trials",
-              "d = 12, 16, 20, 24, 28, 14 values of rho per d spread over the theory's "
-              "range for that d, 12 trials per point"),
+              "d = 12, 16, 20, 24, 28, 12 values of rho per d spread over the theory's "
+              "range for that d (0.8 tilde k_delta to 2 k_crit), 10 trials per point (5x "
+              "fewer); d = 30 and 40 are in Figure 9"),
     "transitions": ("not in the paper",
-                    "cube d = 10, 15, 20, 25, 30 and square with 3 to 8 cameras at d = 20, "
-                    "40, 80, plain and perturbed; 8 instances per bisection step, 16 per "
+                    "cube d = 10 to 40 step 5 and square with 3 to 8 cameras at d = 20 to "
+                    "100 step 20, plain and perturbed; 6 instances per bisection step, 12 per "
                     "refinement point"),
 }
 
@@ -105,7 +107,7 @@ def figure_sweeps(name: str, quick: bool = False) -> list[Sweep]:
     if name == "fig8":
         ds = (10, 14) if quick else tuple(range(20, 101, 20))
         rhos = (0.5, 1.5, 3.0) if quick else _frange(0.25, 3.0, 0.25)
-        trials = 2 if quick else 12
+        trials = 2 if quick else 10
         return [Sweep(kind, PhaseSpec("square", ds, rhos, trials, n_cameras=6,
                                       perturbed=kind == "perturbed", seed=SEED))
                 for kind in ("plain", "perturbed")]
@@ -124,7 +126,8 @@ def figure_sweeps(name: str, quick: bool = False) -> list[Sweep]:
 _FIG9 = (
     (30, _frange(0.25, 2.75, 0.25), 20,
      {"plain": (0.8, 1.0, 1.7, 1.8), "perturbed": (1.2, 1.35, 2.1, 2.2)}, 100),
-    (40, _frange(0.25, 2.5, 0.25), 10, {"plain": (1.45, 1.55), "perturbed": (1.65, 1.75)}, 30),
+    (40, (0.5, 1.0, 1.25, 1.5, 1.75, 2.0), 8, {"plain": (1.45, 1.55), "perturbed": (1.65, 1.75)},
+     24),
 )
 
 
@@ -144,10 +147,10 @@ def _fig9_sweeps(quick: bool) -> list[Sweep]:
     return out
 
 
-def fig10_rhos(d: int, n: int = 14) -> tuple[float, ...]:
+def fig10_rhos(d: int, n: int = 12) -> tuple[float, ...]:
     """Relative sparsities k/d^2 for Figure 10 at ``d``, from the theory's curves.
 
-    From 0.8 tilde k_delta to 2.3 k_crit (the transitions measured before lie
+    From 0.8 tilde k_delta to 2.0 k_crit (the transitions measured before lie
     between 1.3 and 1.8 k_crit for d = 20 to 30; k_1/delta, which the closed form
     puts at 6.5 k_crit for d = 20, would leave most points far beyond them),
     capped at half the cells, in ``n`` even steps rounded to 0.01.
@@ -157,14 +160,14 @@ def fig10_rhos(d: int, n: int = 14) -> tuple[float, ...]:
     c = lattice_thresholds("cube4", d)
     tilde, crit = c["tilde_k_delta"].k, c["k_crit"].k
     lo = 0.8 * tilde if tilde is not None else 0.25 * d ** 2
-    hi = min(2.3 * crit if crit is not None else d ** 3 / 2, d ** 3 / 2)
+    hi = min(2.0 * crit if crit is not None else d ** 3 / 2, d ** 3 / 2)
     return tuple(sorted({round(float(r), 2) for r in np.linspace(lo, hi, n) / d ** 2}))
 
 
 def _fig10_sweeps(quick: bool) -> list[Sweep]:
     ds = (6, 8) if quick else (12, 16, 20, 24, 28)
-    trials = 2 if quick else 12
-    n = 3 if quick else 14
+    trials = 2 if quick else 10
+    n = 3 if quick else 12
     return [Sweep(f"{kind}_d{d}", PhaseSpec("cube4", (d,), fig10_rhos(d, n), trials,
                                             perturbed=kind == "perturbed", seed=SEED))
             for d in ds for kind in ("plain", "perturbed")]
@@ -238,9 +241,9 @@ def transition_tasks(quick: bool = False) -> list[TransitionTask]:
         square = {3: (10,), 6: (10,)}
         trials, refine = 3, 4
     else:
-        cube_ds = (10, 15, 20, 25, 30)
-        square = {cams: (20, 40, 80) for cams in range(3, 9)}
-        trials, refine = 8, 16
+        cube_ds = (10, 15, 20, 25, 30, 35, 40)
+        square = {cams: (20, 40, 60, 80, 100) for cams in range(3, 9)}
+        trials, refine = 6, 12
     tasks = [TransitionTask("cube4", None, p, d, trials, refine)
              for d in cube_ds for p in (False, True)]
     tasks += [TransitionTask("square", cams, p, d, trials, refine)

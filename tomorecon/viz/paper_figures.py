@@ -25,6 +25,8 @@ LABELS = {"k_delta": r"$k_\delta$", "tilde_k_delta": r"$\tilde k_\delta$",
 MARKERS = {"k_delta": "v", "tilde_k_delta": "<", "k_crit": "s", "k_opt": "o",
            "k_inv_delta": ">", "k_two_over_l": ""}
 MATRIX_COLOURS = {"plain": "#33415c", "perturbed": "#e07a1f"}
+THEORY_COLOURS = {"k_delta": "0.65", "tilde_k_delta": "0.45", "k_crit": "tab:green",
+                  "k_opt": "tab:purple", "k_inv_delta": "tab:red", "k_two_over_l": "tab:brown"}
 #: Figure 9's caption quotes these as k_1/delta; its formula gives other values.
 CAPTION_K_INV_DELTA = {30: 2136, 40: 3128}
 
@@ -157,6 +159,33 @@ def plot_fig10(rows, path: str | Path | None = None, *, note: str = "", dpi: int
                          keys=keys, ncols=3)
 
 
+def _pooled(rows: Sequence[dict]) -> list[dict]:
+    """Rows of one matrix and d pooled per k (a coarse and a fine sweep may share a k), with
+    each rate's Wilson interval recomputed from the pooled counts; sorted by k."""
+    from tomorecon.metrics.phase import wilson_interval
+
+    by_k: dict[int, dict] = {}
+    for r in rows:
+        e = by_k.setdefault(r["k"], {"k": r["k"]})
+        for field in ("unique", "unique_box", "full_rank"):
+            if r.get(field) is None:
+                continue
+            s, n = e.get(field, (0, 0))
+            e[field] = (s + r[field], n + r["trials"])
+    out = []
+    for k in sorted(by_k):
+        e, row = by_k[k], {"k": k}
+        for field in ("unique", "unique_box", "full_rank"):
+            if field in e:
+                s, n = e[field]
+                lo, hi = wilson_interval(s, n)
+                row.update({f"p_{field}": s / n, f"p_{field}_low": lo, f"p_{field}_high": hi})
+            else:
+                row.update({f"p_{field}": None, f"p_{field}_low": None, f"p_{field}_high": None})
+        out.append(row)
+    return out
+
+
 def plot_fig9(rows, path: str | Path | None = None, *, note: str = "", dpi: int = 110):
     """Figure 9: cube at each d, probabilities against k, plain against perturbed.
 
@@ -172,7 +201,7 @@ def plot_fig9(rows, path: str | Path | None = None, *, note: str = "", dpi: int 
               ("p_full_rank", "--", "overdetermined, full rank"))
     for ax, d in zip(axes, ds, strict=True):
         for matrix, marker in (("plain", "s"), ("perturbed", "o")):
-            rs = sorted(_select(rows, matrix=matrix, d=d), key=lambda r: r["k"])
+            rs = _pooled(_select(rows, matrix=matrix, d=d))
             ks = np.array([r["k"] for r in rs], dtype=float)
             for field, ls, label in fields:
                 p = np.array([np.nan if r[field] is None else r[field] for r in rs], dtype=float)
@@ -180,7 +209,9 @@ def plot_fig9(rows, path: str | Path | None = None, *, note: str = "", dpi: int 
                                for r in rs], dtype=float)
                 hi = np.array([np.nan if r[f"{field}_high"] is None else r[f"{field}_high"]
                                for r in rs], dtype=float)
-                ax.errorbar(ks, p, yerr=[p - lo, hi - p], ls=ls, marker=marker, ms=4,
+                # the CSV's 6 digits can put p a hair outside its interval
+                yerr = [np.clip(p - lo, 0, None), np.clip(hi - p, 0, None)]
+                ax.errorbar(ks, p, yerr=yerr, ls=ls, marker=marker, ms=4,
                             color=MATRIX_COLOURS[matrix], mfc="none", lw=1.2, capsize=2,
                             elinewidth=0.7, label=f"{matrix}: {label}")
         t = theory("cube4", d)
@@ -266,8 +297,8 @@ def _transition_axes(ax, rows, name, n_cameras, keys):
     for key in keys:
         ys = _rel(name, dense, key, n_cameras)
         ax.plot(dense, ys, "--" if key == "k_two_over_l" else "-", marker=MARKERS[key],
-                markevery=max(1, len(dense) // 6), color="0.55", mfc="none", lw=1.0, ms=4,
-                label=LABELS[key])
+                markevery=max(1, len(dense) // 6), color=THEORY_COLOURS[key], mfc="none",
+                lw=1.0, ms=4, label=LABELS[key])
     for matrix, marker in (("plain", "s"), ("perturbed", "o")):
         rs = sorted(_select(rows, matrix=matrix), key=lambda r: r["d"])
         rs = [r for r in rs if r["k50"] is not None]
@@ -279,9 +310,18 @@ def _transition_axes(ax, rows, name, n_cameras, keys):
         lo = np.array([r["k_low"] if r["k_low"] is not None else np.nan for r in rs]) / s
         hi = np.array([r["k_high"] if r["k_high"] is not None else np.nan for r in rs]) / s
         y = k / s
-        ax.errorbar(d, y, yerr=[np.nan_to_num(y - lo), np.nan_to_num(hi - y)], marker=marker,
+        yerr = [np.clip(np.nan_to_num(y - lo), 0, None), np.clip(np.nan_to_num(hi - y), 0, None)]
+        ax.errorbar(d, y, yerr=yerr, marker=marker,
                     color=MATRIX_COLOURS[matrix], lw=1.8, capsize=3,
                     label=f"measured 50 % point, {matrix}")
+    # the criteria can run far above the transition at small d (k_1/delta of the cube):
+    # the measured points set the scale
+    tops = [r["k_high"] if r["k_high"] is not None else r["k50"] for r in rows
+            if r["k50"] is not None]
+    if tops:
+        ax.set_ylim(0, 1.6 * max(t / _scale(name, int(r["d"])) for t, r in
+                                 zip(tops, [r for r in rows if r["k50"] is not None],
+                                     strict=True)))
     ax.set_xlabel("d")
     ax.grid(True, alpha=0.25)
 
