@@ -2,8 +2,9 @@
 
 Writes into OUT_DIR (default docs/gallery): the camera images and the 3D
 scenes of the tiny case, the critical-sparsity curves of the cube and of the
-square with 3 to 8 cameras, the expected reduced sizes against Monte Carlo,
-and a small phase diagram. Set TOMORECON_EXAMPLE_SMOKE=1 for a quicker run.
+square with 3 to 8 cameras, and the expected reduced sizes against Monte Carlo.
+The phase diagrams are the paper's figures, made by ``tomorecon reproduce``
+(docs/paper.md). Set TOMORECON_EXAMPLE_SMOKE=1 for a quicker run.
 
 Run: python examples/gallery.py [OUT_DIR]
 """
@@ -18,9 +19,7 @@ import numpy as np
 
 from tomorecon.geometry import cube4, square
 from tomorecon.io.cases import load_case
-from tomorecon.io.phase_store import PhaseStore
 from tomorecon.pipeline.case import reconstruct_case
-from tomorecon.pipeline.phase import PhaseSpec, run_phase_serial
 from tomorecon.theory import critical_sparsities, expected_dims, monte_carlo_dims
 from tomorecon.viz import figures
 
@@ -61,17 +60,6 @@ def main(out: Path) -> None:
     mc = monte_carlo_dims(g, [20, 100, 400, 1000, 3000], 10 if smoke else 50, rng=0)
     figures.plot_reduced_sizes(expected_dims(g), ks, out / "reduced_sizes_cube4_d20.png", mc=mc,
                                title="cube4 d=20: closed form (lines), Monte Carlo (points)")
-    spec = PhaseSpec("cube4", (6, 8) if smoke else (6, 8, 10, 12),
-                     (1.0, 2.0, 3.0) if smoke else tuple(0.5 + 0.5 * i for i in range(8)),
-                     2 if smoke else 6, perturbed=True, seed=1, rank=False)
-    store = out / "phase.sqlite"
-    if store.exists():
-        store.unlink()
-    run_phase_serial(spec, PhaseStore(store))
-    db = PhaseStore(store)
-    figures.plot_phase(spec, db.rows(), out / "phase_cube4_perturbed.png")
-    db.close()
-    store.unlink()
     for p in sorted(out.glob("*.png")):
         print(p)
 

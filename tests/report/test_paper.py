@@ -124,9 +124,9 @@ def test_fig10_takes_its_range_per_d_from_the_theory():
     for d in (12, 16, 20, 24, 28):
         rhos = np.array(fig10_rhos(d))
         c = lattice_thresholds("cube4", d)
-        assert np.all(np.diff(rhos) > 0) and rhos.size == 14
+        assert np.all(np.diff(rhos) > 0) and rhos.size == 12
         assert rhos[0] * d ** 2 == pytest.approx(0.8 * c["tilde_k_delta"].k, abs=0.01 * d ** 2)
-        top = min(2.3 * c["k_crit"].k, d ** 3 / 2)
+        top = min(2.0 * c["k_crit"].k, d ** 3 / 2)
         assert rhos[-1] * d ** 2 == pytest.approx(top, abs=0.01 * d ** 2)
         # the transitions measured so far (1.3 to 1.8 k_crit) lie inside the range
         assert rhos[0] * d ** 2 < 1.3 * c["k_crit"].k and 1.8 * c["k_crit"].k < rhos[-1] * d ** 2
@@ -154,3 +154,20 @@ def test_the_summary_csv_reads_back_typed(tmp_path):
     with open(path) as fh:
         assert list(csv.reader(fh)) == [["a", "b", "c"], ["1", "0.5", ""]]
     assert read_csv(path) == [{"a": 1, "b": 0.5, "c": None}]
+
+
+GALLERY = Path(__file__).resolve().parents[2] / "docs" / "gallery" / "paper"
+
+
+@pytest.mark.parametrize("name", FIGURE_NAMES)
+def test_the_committed_findings_follow_from_the_committed_csv(name):
+    """docs/paper.md quotes findings.md; findings.md is what the committed CSV gives."""
+    from tomorecon.report.paper import findings_markdown
+
+    folder = GALLERY / name
+    assert (folder / "findings.md").is_file(), f"{name}: run tomorecon reproduce {name}"
+    info = json.loads((folder / f"{name}.json").read_text())
+    assert info["scale"] == "full" and info["seed"] == 2013
+    assert findings_markdown(name, folder) in (folder / "findings.md").read_text()
+    for f in figure_files(name):
+        assert (folder / f).stat().st_size > 50_000
