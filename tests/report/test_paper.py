@@ -171,3 +171,35 @@ def test_the_committed_findings_follow_from_the_committed_csv(name):
     assert findings_markdown(name, folder) in (folder / "findings.md").read_text()
     for f in figure_files(name):
         assert (folder / f).stat().st_size > 50_000
+
+
+def test_a_figure_folder_with_files_of_the_users_is_refused_before_any_work(tmp_path, capsys):
+    (tmp_path / "fig9").mkdir()
+    (tmp_path / "fig9" / "my notes.txt").write_text("mine")
+    assert main(["reproduce", "fig9", "--quick", "-o", str(tmp_path), "--workers", "1"]) == 2
+    assert "my notes.txt" in capsys.readouterr().err
+    assert (tmp_path / "fig9" / "my notes.txt").read_text() == "mine"
+    assert not (tmp_path / "stores").exists()
+
+
+def test_a_failed_redraw_leaves_the_folder_as_it_was(out, tmp_path, monkeypatch):
+    """The folder is swapped in whole: a drawing that fails half-way changes nothing."""
+    import shutil
+
+    from tomorecon.viz import paper_figures
+
+    shutil.copytree(out / "transitions", tmp_path / "transitions")
+    before = {p.name: p.read_bytes() for p in (tmp_path / "transitions").iterdir()}
+
+    def broken(*args, **kwargs):
+        raise RuntimeError("drawing failed")
+
+    # the cube's picture is drawn, then the square's fails
+    monkeypatch.setattr(paper_figures, "plot_transitions_square", broken)
+    with pytest.raises(RuntimeError, match="drawing failed"):
+        from tomorecon.report.paper import redraw
+
+        redraw("transitions", tmp_path)
+    after = {p.name: p.read_bytes() for p in (tmp_path / "transitions").iterdir()}
+    assert after == before
+    assert [p.name for p in tmp_path.iterdir()] == ["transitions"]  # no hidden folder left

@@ -12,10 +12,13 @@ output folder ``OUT``:
 * ``OUT/NAME/NAME.json`` records the command, the seed, the scale, the
   seconds each part took and the versions;
 * the figure (``NAME.png``; the transitions draw ``transitions_cube.png`` and
-  ``transitions_square.png``) is drawn from the CSV alone, so
-  :func:`redraw` redraws it without rerunning anything.
+  ``transitions_square.png``) and ``findings.md`` are drawn from the CSV
+  alone, so :func:`redraw` redraws them without rerunning anything.
 
-Every file is written whole or not at all (a temporary name, then renamed).
+``OUT/NAME`` is written whole or not at all: into a hidden folder beside it,
+swapped in when every file is there (as every output folder of tomorecon,
+:class:`~tomorecon.io.output_set.AtomicFolder`). It is replaced whole, so a
+folder holding files it did not write is refused before any work starts.
 """
 
 from __future__ import annotations
@@ -23,6 +26,7 @@ from __future__ import annotations
 import csv
 import json
 import math
+import os
 import platform
 import time
 from collections.abc import Iterator, Sequence
@@ -156,8 +160,9 @@ def reproduce(name: str, out: str | Path, *, quick: bool = False, scheduler: str
     check_figure(name)
     out = Path(out)
     folder, stores = out / name, out / "stores" / name
-    folder.mkdir(parents=True, exist_ok=True)
+    check_figure_folder(name, folder)  # before any work: a folder we may not replace
     stores.mkdir(parents=True, exist_ok=True)
+    tables: dict[str, tuple[Sequence[str], list[dict]]] = {}  # file -> (columns, rows)
     t0 = time.perf_counter()
     info: dict = {"figure": name, "scale": "quick" if quick else "full", "seed": SEED,
                   "command": command, "paper": FULL_SCALE[name][0],
@@ -167,7 +172,7 @@ def reproduce(name: str, out: str | Path, *, quick: bool = False, scheduler: str
     if name == "fig5":
         t = time.perf_counter()
         rows = fig5_rows(quick)
-        write_csv(folder / "fig5.csv", FIG5_COLUMNS, rows)
+        tables["fig5.csv"] = (FIG5_COLUMNS, rows)
         info["parts"]["monte carlo"] = {"seconds": round(time.perf_counter() - t, 1),
                                         "points": len(rows)}
     elif name == "transitions":
@@ -185,7 +190,7 @@ def reproduce(name: str, out: str | Path, *, quick: bool = False, scheduler: str
         keys = {t.key for t in tasks}
         rows = [json.loads(p.read_text()) for p in sorted(stores.glob("*.json"))
                 if p.stem in keys]
-        _write_transitions(folder, rows)
+        tables.update(_transition_tables(rows))
         for r in rows:
             info["parts"][r["key"]] = {"seconds": r["seconds"], "instances": r["n_instances"]}
     else:
@@ -213,11 +218,16 @@ def reproduce(name: str, out: str | Path, *, quick: bool = False, scheduler: str
                     "instance seconds (sum, as stored)": round(sum(r["seconds"] for r in rows),
                                                                1),
                     "instances": len(rows), "spec": json.loads(sweep.spec.to_json())}
-        write_csv(folder / f"{name}.csv", PHASE_COLUMNS, summary)
+        tables[f"{name}.csv"] = (PHASE_COLUMNS, summary)
     info["seconds"] = round(time.perf_counter() - t0, 1)
     info["versions"] = _versions()
-    _write_json(folder / f"{name}.json", info)
-    redraw(name, out)
+
+    def fill(tmp: Path) -> None:
+        for fname, (columns, rows) in tables.items():
+            write_csv(tmp / fname, columns, rows)
+        _write_json(tmp / f"{name}.json", info)
+
+    _publish(name, folder, fill)
     return info
 
 
@@ -241,11 +251,10 @@ def _cores() -> int:
     return os.cpu_count() or 1
 
 
-def _write_transitions(folder: Path, rows: Sequence[dict]) -> None:
+def _transition_tables(rows: Sequence[dict]) -> dict:
     from tomorecon.metrics.phase import wilson_interval
 
     rows = sorted(rows, key=lambda r: (r["geometry"], r["n_cameras"], r["matrix"], r["d"]))
-    write_csv(folder / "transitions.csv", TRANSITION_COLUMNS, rows)
     points = []
     for r in rows:
         for k, n, s in r["points"]:
@@ -253,7 +262,8 @@ def _write_transitions(folder: Path, rows: Sequence[dict]) -> None:
             points.append({c: r[c] for c in ("key", "geometry", "n_cameras", "d", "matrix")}
                           | {"k": k, "trials": n, "successes": s, "p": s / n, "p_low": lo,
                              "p_high": hi})
-    write_csv(folder / "transitions_points.csv", POINT_COLUMNS, points)
+    return {"transitions.csv": (TRANSITION_COLUMNS, rows),
+            "transitions_points.csv": (POINT_COLUMNS, points)}
 
 
 def figure_files(name: str) -> tuple[str, ...]:
@@ -264,38 +274,95 @@ def figure_files(name: str) -> tuple[str, ...]:
     return (f"{name}.png",)
 
 
+def data_files(name: str) -> tuple[str, ...]:
+    """The files a figure's picture is drawn from: its summary CSV(s) and its JSON."""
+    check_figure(name)
+    if name == "transitions":
+        return ("transitions.csv", "transitions_points.csv", "transitions.json")
+    return (f"{name}.csv", f"{name}.json")
+
+
+def check_figure_folder(name: str, folder: Path) -> None:
+    """Refuse to replace ``OUT/NAME`` when it holds anything ``reproduce`` did not write.
+
+    The folder is replaced whole (:func:`_publish`), so a file of the user's in
+    it would be lost.
+    """
+    if not os.path.lexists(folder):
+        return
+    if not folder.is_dir() or folder.is_symlink():
+        raise TomoreconError(f"{str(folder)!r} is not a folder tomorecon reproduce wrote")
+    ours = {*data_files(name), *figure_files(name), "findings.md"}
+    foreign = sorted(p.name for p in folder.iterdir() if p.name not in ours)
+    if foreign:
+        raise TomoreconError(
+            f"{str(folder)!r} holds files tomorecon reproduce did not write "
+            f"({', '.join(foreign[:3])}{', ...' if len(foreign) > 3 else ''}); the figure "
+            f"replaces the folder whole: move them, or choose another -o")
+
+
+def _publish(name: str, folder: Path, fill) -> None:
+    """Write a figure's folder whole or not at all: ``fill(tmp)`` writes its data files into
+    a hidden folder, the picture and findings are drawn there from them, and the folder is
+    swapped in (:class:`~tomorecon.io.output_set.AtomicFolder`)."""
+    from tomorecon.io.output_set import AtomicFolder
+
+    target = folder.resolve()
+    with AtomicFolder(target, lambda: check_figure_folder(name, target),
+                      changed=f"{str(folder)!r} changed while the figure was written") as tmp:
+        fill(tmp)
+        _draw(name, tmp)
+
+
 def redraw(name: str, out: str | Path) -> list[Path]:
-    """Draw figure ``name`` from its summary CSV in ``out/NAME/`` (nothing is rerun)."""
-    from tomorecon.viz import paper_figures as pf
+    """Draw figure ``name`` again from the data files in ``out/NAME/`` (nothing is rerun).
+
+    The folder is replaced whole, as by :func:`reproduce`.
+    """
+    import shutil
 
     check_figure(name)
     folder = Path(out) / name
+    for f in data_files(name):
+        if f.endswith(".csv") and not (folder / f).is_file():
+            raise TomoreconError(f"no summary at {str(folder / f)!r}: run the figure first")
+    check_figure_folder(name, folder)
+
+    def fill(tmp: Path) -> None:
+        for f in data_files(name):
+            if (folder / f).is_file():
+                shutil.copyfile(folder / f, tmp / f)
+
+    _publish(name, folder, fill)
+    return [folder / f for f in figure_files(name)]
+
+
+def _draw(name: str, folder: Path) -> None:
+    """The picture(s) and ``findings.md`` of a figure, from the data files in ``folder``."""
+    from tomorecon.viz import paper_figures as pf
+
     info_path = folder / f"{name}.json"
     info = json.loads(info_path.read_text()) if info_path.is_file() else {}
     note = (f"{info.get('scale', '?')} run, seed {info.get('seed', SEED)}, "
             f"{info.get('seconds', '?')} s")
-    paths = []
+    write_findings(name, folder)
     if name == "transitions":
         rows = read_csv(folder / "transitions.csv")
         points = read_csv(folder / "transitions_points.csv")
         for fname, draw in zip(figure_files(name), (pf.plot_transitions_cube,
                                                     pf.plot_transitions_square), strict=True):
-            with atomic_path(folder / fname) as tmp:
-                draw(rows, points, tmp, note=note)
-            paths.append(folder / fname)
-        write_findings(name, out)
-        return paths
+            draw(rows, points, folder / fname, note=note)
+        return
     rows = read_csv(folder / f"{name}.csv")
     draw = {"fig4": pf.plot_fig4, "fig5": pf.plot_fig5, "fig8": pf.plot_fig8,
             "fig9": pf.plot_fig9, "fig10": pf.plot_fig10}[name]
-    write_findings(name, out)
-    with atomic_path(folder / f"{name}.png") as tmp:
-        if name == "fig5":
-            from tomorecon.pipeline.paper import fig5_wide_ds
-            draw(rows, tmp, note=note, wide_ds=fig5_wide_ds(info.get("scale") == "quick"))
-        else:
-            draw(rows, tmp, note=note)
-    return [folder / f"{name}.png"]
+    if name == "fig5":
+        from tomorecon.pipeline.paper import fig5_wide_ds
+
+        draw(rows, folder / "fig5.png", note=note,
+             wide_ds=fig5_wide_ds(info.get("scale") == "quick"))
+    else:
+        draw(rows, folder / f"{name}.png", note=note)
 
 
 # ---------------------------------------------------------------------------------------
@@ -430,9 +497,9 @@ def findings_markdown(name: str, folder: str | Path) -> str:
     return "\n".join(lines) + "\n"
 
 
-def write_findings(name: str, out: str | Path) -> Path:
-    folder = Path(out) / name
-    path = folder / "findings.md"
+def write_findings(name: str, folder: str | Path) -> Path:
+    """``findings.md`` of figure ``name`` in ``folder``, from the CSV there."""
+    path = Path(folder) / "findings.md"
     text = (f"# {name}: measured crossings against the theory\n\nComputed from the summary CSV "
             f"by `tomorecon reproduce {name} --redraw` (k in particles; '-' where the "
             f"probability does not cross in the measured range or the criterion does not "
