@@ -33,7 +33,9 @@ from tomorecon.core.progress import RecordingListener
 ANSI = re.compile(r"\x1b(\[[0-?]*[ -/]*[@-~]|[@-_])")
 #: Small, fast command lines (about a second each, the sweep a few with Dask's start).
 MC = ["thresholds", "cube4", "--d", "6", "--method", "mc", "--trials", "5"]
-SWEEP = ["phase", "hexagon3", "--d", "5", "--rho", "0.2", "--trials", "2", "--workers", "1",
+# long enough (about 3 s) to leave its last line: a sweep under RichListener's
+# min_summary (1 s) ends without one, and two tiny hexagon instances ran in 0.8 s
+SWEEP = ["phase", "cube4", "--d", "20", "--rho", "2.5", "--trials", "8", "--workers", "1",
          "--no-box", "--store", "sweep.sqlite"]
 
 
@@ -248,9 +250,9 @@ def test_a_sweep_on_a_terminal_shows_its_progress(tmp_path):
     code, terminal, out = _run_on_terminal(SWEEP, tmp_path)
     assert code == 0, terminal
     plain = _plain(terminal)
-    assert re.search(r"phase sweep .*\d/2 instance", plain), plain  # a live row
-    assert re.search(r"phase sweep: 2/2 instance in \d", plain), plain  # and its last line
-    assert out.startswith("done: 2/2 instances in sweep.sqlite")  # stdout: results only
+    assert re.search(r"phase sweep .*\d/8 instance", plain), plain  # a live row
+    assert re.search(r"phase sweep: 8/8 instance in \d", plain), plain  # and its last line
+    assert out.startswith("done: 8/8 instances in sweep.sqlite")  # stdout: results only
 
 
 def test_monte_carlo_on_a_terminal_shows_its_progress(tmp_path):
