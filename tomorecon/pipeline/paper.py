@@ -30,7 +30,6 @@ References
 
 from __future__ import annotations
 
-import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
@@ -313,9 +312,3 @@ def run_transitions(tasks: Sequence[TransitionTask], done: set[str],
                 bar.advance()
     return errors
 
-
-def relative(k: float | None, name: str, d: int) -> float:
-    """``k / d^(D-1)``, NaN for None."""
-    if k is None or (isinstance(k, float) and math.isnan(k)):
-        return float("nan")
-    return k / d ** (2 if name in ("cube4", "hexagon3-layers") else 1)
